@@ -134,3 +134,39 @@ def test_common_random_numbers_are_reproducible():
     c = cal.common_random_normals(jax.random.key(4), (4, 5), 7)
     assert a.shape == (7, 4, 5)
     assert jnp.array_equal(a, b) and not jnp.array_equal(a, c)
+
+
+def test_repeated_fits_reuse_the_compiled_solver():
+    # count the calls that trace (tracer arguments; the final eager evaluation of
+    # the residuals is not one): a second fit with the same residual function and
+    # new data must not trace again
+    traces = []
+
+    def residuals(p, args):
+        if isinstance(p["a"], jax.core.Tracer):
+            traces.append(1)
+        x, y = args
+        return p["a"] * jnp.exp(-p["b"] * x) - y
+
+    def loss(p, args):
+        return jnp.sum(residuals(p, args) ** 2)
+
+    tr = {"a": cal.Positive(), "b": cal.Positive()}
+    x = jnp.linspace(0.0, 1.0, 20)
+    fits = []
+    for a, b in ((2.0, 1.3), (1.5, 0.7)):
+        p0 = {"a": jnp.asarray(1.0), "b": jnp.asarray(0.5)}
+        fits.append(cal.least_squares(residuals, p0, tr, (x, a * jnp.exp(-b * x))))
+        if len(fits) == 1:
+            n_first = len(traces)
+    assert n_first > 0 and len(traces) == n_first
+    np.testing.assert_allclose(float(fits[1].params["b"]), 0.7, rtol=1e-6)
+
+    traces.clear()
+    for i in range(2):
+        y = (2.0 + i) * jnp.exp(-1.3 * x)
+        with pytest.warns(cal.ConvergenceWarning):
+            cal.minimise(loss, p0, tr, (x, y), steps=20)
+        if i == 0:
+            n_min = len(traces)
+    assert n_min > 0 and len(traces) == n_min

@@ -69,6 +69,22 @@ class _Problem(eqx.Module):
         return constrain(eqx.combine(diff, self.static), self.transforms)
 
 
+class _Reparametrised(eqx.Module):
+    """``residuals`` in the unconstrained coordinates.
+
+    A module rather than a closure: optimistix compiles per distinct function, and a
+    fresh closure per call would re-trace every fit; this one compares equal across
+    calls with the same ``residuals`` and transforms, so repeated fits (multi-start,
+    bootstrap, sweeps) reuse the compiled solver.
+    """
+
+    residuals: Callable
+    problem: _Problem
+
+    def __call__(self, diff, args):
+        return self.residuals(self.problem.params(diff), args)
+
+
 def _setup(params0, transforms):
     u0 = unconstrain(params0, transforms)
     u0 = jax.tree_util.tree_map(jnp.asarray, u0)
@@ -112,10 +128,7 @@ def least_squares(
         A :class:`FitResult`.
     """
     diff0, problem = _setup(params0, transforms)
-
-    def fn(diff, args):
-        return residuals(problem.params(diff), args)
-
+    fn = _Reparametrised(residuals, problem)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol) if solver is None else solver
     sol = optx.least_squares(
         fn, solver, diff0, args=args, max_steps=max_steps, throw=False
@@ -166,29 +179,13 @@ def minimise(
     if steps < 10:
         raise ValueError(f"steps: expected >= 10, got {steps}")
     diff0, problem = _setup(params0, transforms)
-    optimiser = optax.adam(1e-2) if optimiser is None else optimiser
-    value_and_grad = jax.value_and_grad(lambda d, a: loss(problem.params(d), a))
-
-    @jax.jit
-    def run(diff, args):
-        def step(carry, _):
-            diff, state = carry
-            value, grad = value_and_grad(diff, args)
-            updates, state = optimiser.update(grad, state, diff)
-            return (optax.apply_updates(diff, updates), state), (
-                value,
-                optax.tree.norm(grad),
-            )
-
-        (diff, _), (values, gnorms) = jax.lax.scan(
-            step, (diff, optimiser.init(diff)), None, length=steps
-        )
-        return diff, values, gnorms
-
+    optimiser = _DEFAULT_OPTIMISER if optimiser is None else optimiser
     # optax's own bias correction mixes a Python float with an int32 step count,
     # which strict dtype promotion rejects; the update itself is dtype-preserving.
     with jax.numpy_dtype_promotion("standard"):
-        diff, values, gnorms = run(diff0, args)
+        diff, values, gnorms = _minimise_scan(
+            _Reparametrised(loss, problem), optimiser, steps, diff0, args
+        )
     final = float(loss(problem.params(diff), args))
     history = np.asarray(values)
     window = history[-max(steps // 10, 2) :]
@@ -210,6 +207,29 @@ def minimise(
             history=history,
         )
     )
+
+
+# one default instance, so repeated calls with the default reuse the compiled scan
+_DEFAULT_OPTIMISER = optax.adam(1e-2)
+
+
+@eqx.filter_jit
+def _minimise_scan(fn, optimiser, steps, diff, args):
+    value_and_grad = jax.value_and_grad(fn)
+
+    def step(carry, _):
+        diff, state = carry
+        value, grad = value_and_grad(diff, args)
+        updates, state = optimiser.update(grad, state, diff)
+        return (optax.apply_updates(diff, updates), state), (
+            value,
+            optax.tree.norm(grad),
+        )
+
+    (diff, _), (values, gnorms) = jax.lax.scan(
+        step, (diff, optimiser.init(diff)), None, length=steps
+    )
+    return diff, values, gnorms
 
 
 def common_random_normals(key: jax.Array, shape: tuple[int, ...], n: int) -> jax.Array:
