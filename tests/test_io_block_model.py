@@ -172,10 +172,11 @@ CORPUS = [
 ]
 
 
+@pytest.mark.parametrize("slow", [False, True], ids=["fast", "reference"])
 @pytest.mark.parametrize("name, line, column, value, problem", CORPUS)
-def test_broken_block_models(name, line, column, value, problem):
+def test_broken_block_models(name, line, column, value, problem, slow):
     with pytest.raises(InputError, match=problem) as info:
-        read_block_model_csv(DATA / name)
+        read_block_model_csv(DATA / name, _slow=slow)
     err = info.value
     assert isinstance(err, ValueError)
     message = str(err)
@@ -202,3 +203,57 @@ def test_unreadable_and_empty(tmp_path):
     with pytest.raises(InputError, match="pass cell_size"):
         read_block_model_csv(tmp_path / "one.csv")
     assert read_block_model_csv(tmp_path / "one.csv", cell_size=2.0).shape == (1, 1, 1)
+
+
+def _assert_same_table(a, b):
+    assert (a.origin_m, a.cell_size_m, a.shape, a.path) == (
+        b.origin_m,
+        b.cell_size_m,
+        b.shape,
+        b.path,
+    )
+    assert list(a.attributes) == list(b.attributes)
+    for name in a.attributes:
+        assert a.attributes[name].dtype == b.attributes[name].dtype, name
+        np.testing.assert_array_equal(a.attributes[name], b.attributes[name])
+    assert {k: dict(v) for k, v in a.codes.items()} == {
+        k: dict(v) for k, v in b.codes.items()
+    }
+
+
+@pytest.mark.parametrize("variant", ["plain", "spaces", "comment", "quoted"])
+def test_fast_path_equals_reference(tmp_path, variant):
+    """The fast path (one np.loadtxt pass) and the per-cell reference path give
+    identical tables: floats bit for bit, the same text codes and column order."""
+    rng = np.random.default_rng(7)
+    shape, origin, h = (7, 5, 4), (512.3, -88.125, 1010.0), 2.5
+    idx = rng.permutation(np.indices(shape).reshape(3, -1).T)
+    n = idx.shape[0]
+    fmt = [repr, lambda v: f"{v:.6e}", lambda v: f"{v:.3f}"]
+    columns = [[repr(origin[a] + int(k[a]) * h) for k in idx] for a in range(3)]
+    columns += [
+        [fmt[i % 3](float(v)) for i, v in enumerate(rng.uniform(2.0, 3.0, n))],
+        list(rng.choice(["ORE", "WASTE", "CAP", "Ore2"], n)),
+        [repr(float(v)) for v in rng.normal(size=n) * 10.0 ** rng.integers(-9, 9, n)],
+        [str(v) for v in rng.integers(100, 103, n)],  # numeric labels: text_columns
+        [str(v) for v in rng.integers(-5, 5, n)],
+    ]
+    header = ["X", "Y", "Z", "SolidsDen", "Rock", "Cu", "Zone", "Period"]
+    if variant == "spaces":
+        columns = [[f"  {c} " for c in col] for col in columns]
+    if variant == "quoted":
+        columns[4] = [f'"{c}"' for c in columns[4]]
+    text = ",".join(header) + "\n"
+    text += "".join(",".join(row) + "\n" for row in zip(*columns, strict=True))
+    if variant == "comment":
+        text = "# exported block model\n" + text
+    path = tmp_path / "bm.csv"
+    path.write_text(text)
+    fast = read_block_model_csv(path, text_columns=("zone",))
+    reference = read_block_model_csv(path, text_columns=("zone",), _slow=True)
+    _assert_same_table(fast, reference)
+    assert set(fast.codes) == {"Rock", "Zone"}
+    # And both equal the values written (an independent check of the pair).
+    cu = np.empty(shape)
+    cu[tuple(idx.T)] = [float(c) for c in columns[5]]
+    np.testing.assert_array_equal(fast.attributes["Cu"], cu)

@@ -1,10 +1,12 @@
 """Readers for the input files mine planners already have (NumPy, host side).
 
 Block model, drawpoints, draw schedule (long form or MassFlow's wide form) and cave
-surface CSVs become frozen records of NumPy arrays; every malformed input raises
-:class:`InputError` naming the file, line, column and value. Formats:
-``docs/formats.md``. Writers for run outputs: :func:`write_csv` (exact floats) and
-:func:`write_vti` / :func:`read_vti` (VTK ImageData for ParaView, ``docs/cli.md``).
+surface CSVs become frozen records of NumPy arrays, and a cave shape also comes from
+the faces of a DXF (:func:`read_cave_dxf`, ezdxf); every malformed input raises
+:class:`InputError` naming the file (and line, column and value where they apply).
+Formats: ``docs/formats.md``. Writers for run outputs: :func:`write_csv` (exact
+floats), :func:`write_vti` / :func:`read_vti` (VTK ImageData for ParaView) and
+:func:`write_netcdf` / :func:`read_netcdf` (netCDF for xarray; ``docs/cli.md``).
 """
 
 from ._block_model import (
@@ -12,11 +14,13 @@ from ._block_model import (
     BlockModelTable as BlockModelTable,
     read_block_model_csv as read_block_model_csv,
 )
+from ._cave_dxf import read_cave_dxf as read_cave_dxf
 from ._cave_surface import read_cave_surface_csv as read_cave_surface_csv
 from ._drawpoints import (
     DrawpointRecord as DrawpointRecord,
     read_drawpoints_csv as read_drawpoints_csv,
 )
+from ._netcdf import read_netcdf as read_netcdf, write_netcdf as write_netcdf
 from ._schedule import (
     DrawScheduleTable as DrawScheduleTable,
     read_schedule_csv as read_schedule_csv,
@@ -32,6 +36,7 @@ __all__ = [
     "GRID_TOL",
     "BlockModelTable",
     "read_block_model_csv",
+    "read_cave_dxf",
     "read_cave_surface_csv",
     "DrawpointRecord",
     "read_drawpoints_csv",
@@ -39,6 +44,8 @@ __all__ = [
     "read_schedule_csv",
     "InputError",
     "read_vti",
+    "read_netcdf",
+    "write_netcdf",
     "write_csv",
     "write_vti",
 ]

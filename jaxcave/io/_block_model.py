@@ -8,6 +8,7 @@ cubic), and every block of the box must be there exactly once.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import types
 from collections.abc import Mapping, Sequence
@@ -15,7 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ._table import InputError, Table, find_columns, is_number, parse_numbers, read_csv
+from ._table import (
+    InputError,
+    Table,
+    find_columns,
+    is_number,
+    parse_numbers,
+    read_csv,
+)
 
 # A coordinate is on the grid if it is within 1 % of a cell of origin + k * cell
 # size: far above the rounding of exported centroids (2 decimals on a 2 m cell is
@@ -154,12 +162,31 @@ def _grid_axis(table: Table, column: int, values: np.ndarray, h: float):
 
 def _text_column(table: Table, column: int):
     cells = table.cells(column)
-    for row, text in enumerate(cells):
-        if text == "":
-            raise table.error(row, column, "value is missing", text)
+    if "" in cells:
+        row = cells.index("")
+        raise table.error(row, column, "value is missing", cells[row])
     labels = sorted(set(cells))
     lookup = {label: code for code, label in enumerate(labels)}
-    return np.array([lookup[c] for c in cells], np.int32), lookup
+    codes = np.fromiter(map(lookup.__getitem__, cells), np.int32, count=len(cells))
+    return codes, lookup
+
+
+def _mostly_text(cells: list[str], *, slow: bool) -> bool:
+    """More than half of the cells are not numbers (each label checked once).
+
+    A column whose only non-numbers are numbers with a decimal comma (``0,5``) is
+    numeric, so that it is reported rather than read as text codes.
+    """
+    if slow:  # the reference: every cell converted
+        text = [t for t in cells if not is_number(t)]
+        labels, n_text = set(text), len(text)
+    else:
+        counts = collections.Counter(cells)
+        labels = [label for label in counts if not is_number(label)]
+        n_text = sum(counts[label] for label in labels)
+    if all(is_number(label.replace(",", ".")) for label in labels):
+        return False  # decimal commas (or no text): reported by parse_numbers
+    return 2 * n_text > len(cells)
 
 
 def read_block_model_csv(
@@ -168,6 +195,7 @@ def read_block_model_csv(
     columns: Mapping[str, str] | None = None,
     cell_size: float | None = None,
     text_columns: Sequence[str] = (),
+    _slow: bool = False,
 ) -> BlockModelTable:
     """Read a block model CSV (centroids on a regular grid) into arrays.
 
@@ -185,6 +213,8 @@ def read_block_model_csv(
         text_columns: columns to read as text codes even where their labels look
             like numbers. Otherwise a column is text when most of its cells are not
             numbers (then a text cell in a numeric column is an error).
+        _slow: private: the reference per-cell path (same results and messages,
+            about 5x slower), kept for ``benchmarks/io.py`` and the tests.
 
     Returns:
         A :class:`BlockModelTable`.
@@ -196,8 +226,8 @@ def read_block_model_csv(
     for key in columns or {}:
         if key not in known:
             raise ValueError(f"columns: unknown key {key!r}; expected one of {known}")
-    table = read_csv(path, what="block model")
-    if not table.rows:
+    table = read_csv(path, what="block model", slow=_slow)
+    if not table.lines:
         raise InputError(table.path, "the block model has no blocks", line=None)
     roles = {**COORDINATE_ALIASES, **DENSITY_ALIASES}
     found = find_columns(
@@ -209,7 +239,7 @@ def read_block_model_csv(
         raise ValueError(f"cell_size={cell_size!r}: expected a length > 0 in m")
 
     axes = list(COORDINATE_ALIASES)
-    coords = [parse_numbers(table, found[a]) for a in axes]
+    coords = [parse_numbers(table, found[a], slow=_slow) for a in axes]
     h = cell_size
     if h is None:
         spacing = {a: _infer_spacing(c) for a, c in zip(axes, coords, strict=True)}
@@ -252,16 +282,22 @@ def read_block_model_csv(
         if j in coordinate_columns:
             continue
         if j == found.get("density") or j == found.get("density_kg_m3"):
-            values = _density(table, j, in_t_m3=j == found.get("density"))
+            values = _density(table, j, in_t_m3=j == found.get("density"), slow=_slow)
             name = "density_kg_m3"
-        elif name.lower() in forced_text or (
-            name.lower() not in MASSFLOW_NUMERIC
-            and 2 * sum(not is_number(t) for t in table.cells(j)) > len(table.rows)
-        ):
-            values, codes[name] = _text_column(table, j)
-            codes[name] = types.MappingProxyType(codes[name])
+        elif name.lower() in forced_text:
+            values, lookup = _text_column(table, j)
+            codes[name] = types.MappingProxyType(lookup)
         else:
-            values = parse_numbers(table, j)
+            # All cells numbers: a numeric column (one conversion serves both).
+            values = None if _slow else table.numeric(j)
+            if values is None and (
+                name.lower() not in MASSFLOW_NUMERIC
+                and _mostly_text(table.cells(j), slow=_slow)
+            ):
+                values, lookup = _text_column(table, j)
+                codes[name] = types.MappingProxyType(lookup)
+            elif values is None or not np.all(np.isfinite(values)):
+                values = parse_numbers(table, j, slow=_slow)
         grid = np.empty(int(np.prod(shape)), values.dtype)
         grid[flat] = values
         grid = grid.reshape(shape)
@@ -277,8 +313,8 @@ def read_block_model_csv(
     )
 
 
-def _density(table: Table, column: int, *, in_t_m3: bool) -> np.ndarray:
-    values = parse_numbers(table, column)
+def _density(table: Table, column: int, *, in_t_m3: bool, slow: bool) -> np.ndarray:
+    values = parse_numbers(table, column, slow=slow)
     unit = "t/m^3" if in_t_m3 else "kg/m^3"
     top = _MAX_DENSITY_T_M3 * (1.0 if in_t_m3 else 1000.0)
     for row in np.flatnonzero(~((values > 0) & (values <= top))):

@@ -53,7 +53,7 @@ def read_cave_surface_csv(
             outside it, duplicate or (with ``missing=None``) missing plan cells.
     """
     table = read_csv(path, what="cave surface")
-    if not table.rows:
+    if not table.lines:
         raise InputError(table.path, "the cave surface has no rows")
     found = find_columns(table, SURFACE_ALIASES, required=tuple(SURFACE_ALIASES))
     e, n, z = (parse_numbers(table, found[a]) for a in SURFACE_ALIASES)
@@ -80,7 +80,7 @@ def read_cave_surface_csv(
     i, j = k[:, 0].astype(np.int64), k[:, 1].astype(np.int64)
     surface = np.full((nx, ny), np.nan)
     first_line = np.full((nx, ny), -1)
-    for row in range(len(table.rows)):
+    for row in range(len(table.lines)):
         if first_line[i[row], j[row]] >= 0:
             raise table.error(
                 row,

@@ -74,7 +74,7 @@ def read_drawpoints_csv(
             drawpoint outside the grid or off its centroid.
     """
     table = read_csv(path, what="drawpoints")
-    if not table.rows:
+    if not table.lines:
         raise InputError(table.path, "the drawpoints file has no drawpoints")
     found = find_columns(
         table, DRAWPOINT_ALIASES, required=("name", *COORDINATE_ALIASES)

@@ -138,7 +138,7 @@ def _check_known(
 
 def _read_long(table: Table, known) -> DrawScheduleTable:
     col = find_columns(table, LONG_ALIASES, required=("period", "drawpoint", "tonnes"))
-    if not table.rows:
+    if not table.lines:
         raise InputError(table.path, "the schedule has no rows")
     entries: dict[tuple[str, str], int] = {}
     tonnes: dict[tuple[str, str], float] = {}
@@ -235,11 +235,11 @@ def _read_wide(table: Table, known) -> DrawScheduleTable:
     days = np.array(
         [_days(table, None, j, t) for j, t in enumerate(table.header) if j > 0]
     )
-    if not table.rows:
+    if not table.lines:
         raise InputError(table.path, "the schedule has no drawpoint rows")
     n_periods = days.size
     rows: dict[str, int] = {}
-    values = np.zeros((len(table.rows), n_periods), np.float64)
+    values = np.zeros((len(table.lines), n_periods), np.float64)
     for row, cells in enumerate(table.rows):
         name = cells[0]
         _check_known(table, row, 0, name, known, label=_wide_label(0))

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -59,21 +61,48 @@ class InputError(ValueError):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Table:
-    """A CSV file as header and rows of stripped text cells.
+    """A CSV file as header and columns of stripped text cells.
 
     Attributes:
         path: the file.
         header: the header cells.
         header_line: 1-based line number of the header.
         lines: 1-based line number of each data row.
-        rows: the data rows (each as long as the header).
+        delimiter: the field separator found on the header line (None: runs of
+            whitespace).
+        parsed: the cells, one list per header cell; None: split from ``body``
+            on first use (the fast path reads numbers without splitting).
+        body: the data lines as read, where ``parsed`` is None.
+        numbers: columns already converted to float64 by the fast path.
+        text: columns already read as stripped text by the fast path.
     """
 
     path: str
     header: tuple[str, ...]
     header_line: int
-    lines: tuple[int, ...]
-    rows: tuple[tuple[str, ...], ...]
+    lines: Sequence[int]
+    delimiter: str | None = ","
+    parsed: tuple[list[str], ...] | None = None
+    body: Sequence[str] = ()
+    numbers: Mapping[int, np.ndarray] = dataclasses.field(default_factory=dict)
+    text: Mapping[int, list[str]] = dataclasses.field(default_factory=dict)
+
+    @functools.cached_property
+    def columns(self) -> tuple[list[str], ...]:
+        """The cells, one list per header cell (split on first use)."""
+        if self.parsed is not None:
+            return self.parsed
+        n = len(self.header)
+        joined = self.delimiter.join(self.body)
+        cells = joined.split(self.delimiter) if self.body else []
+        if _SPACE.search(joined) is not None:
+            cells = list(map(str.strip, cells))
+        return tuple(cells[j::n] for j in range(n))
+
+    @functools.cached_property
+    def rows(self) -> tuple[tuple[str, ...], ...]:
+        """The data rows (built on first use: the readers work by column)."""
+        return tuple(zip(*self.columns, strict=True)) if self.columns else ()
 
     def error(
         self,
@@ -94,14 +123,56 @@ class Table:
         return InputError(self.path, problem, line=line, column=name, value=value)
 
     def cells(self, column: int) -> list[str]:
-        return [r[column] for r in self.rows]
+        if column in self.text:
+            return self.text[column]
+        return self.columns[column]
+
+    def numeric(self, column: int) -> np.ndarray | None:
+        """The column as float64 (NaN and inf kept), or None if a cell is text."""
+        if column in self.numbers:
+            return self.numbers[column]
+        return try_numbers(self.cells(column))
 
 
-def read_csv(path: str | Path, *, what: str) -> Table:
-    """Read a delimited text file: comma, tab or semicolon (sniffed on the header).
+_DELIMITERS = {",": "comma", "\t": "tab", ";": "semicolon"}
 
-    Lines starting with ``#`` and blank lines are skipped; a UTF-8 byte-order mark
+
+def _delimiter(path, line: int, header: str, first_row: str | None) -> str | None:
+    """The field separator of a file, from its header line (None: whitespace).
+
+    One of comma, tab and semicolon on the header line is the delimiter. Where the
+    header holds several, the one that splits the first data row into as many
+    fields as the header wins; a tie is an error. A header with none of them but
+    several words separated by spaces is whitespace-delimited.
+    """
+    present = [d for d in _DELIMITERS if d in header]
+    if not present:
+        return None if len(header.split()) > 1 else ","
+    if len(present) > 1 and first_row is not None:
+        fits = [d for d in present if first_row.count(d) == header.count(d)]
+        present = fits or present
+    if len(present) > 1:
+        counts = ", ".join(f"{header.count(d)} {_DELIMITERS[d]}s" for d in present)
+        raise InputError(
+            path,
+            f"ambiguous delimiter: the header line has {counts} and the first data "
+            "row does not tell them apart; separate the fields with one of comma, "
+            "tab or semicolon only",
+            line=line,
+        )
+    return present[0]
+
+
+def read_csv(path: str | Path, *, what: str, slow: bool = False) -> Table:
+    """Read a delimited text file: comma, tab, semicolon or whitespace separated.
+
+    The delimiter is found on the header line (see :func:`_delimiter`). Lines
+    starting with ``#`` and blank lines are skipped; a UTF-8 byte-order mark
     (Excel) is dropped. ``what`` names the file's role in messages.
+
+    The common file (no quotes, no ``#``, every row complete) is parsed in one C
+    pass by ``numpy.loadtxt`` (:func:`_read_fast`); everything else, and
+    ``slow=True`` (the reference path), goes through :mod:`csv` line by line.
     """
     path = Path(path)
     try:
@@ -110,19 +181,27 @@ def read_csv(path: str | Path, *, what: str) -> Table:
         raise InputError(path, f"cannot read the {what} file ({e.strerror})") from None
     except UnicodeDecodeError as e:
         raise InputError(path, f"the {what} file is not UTF-8 text ({e})") from None
+    lines = text.splitlines()
+    if not slow and "#" not in text:
+        table = _read_fast(path, lines)
+        if table is not None:
+            return table
     numbered = [
         (n, line)
-        for n, line in enumerate(text.splitlines(), start=1)
+        for n, line in enumerate(lines, start=1)
         if line.strip() and not line.lstrip().startswith("#")
     ]
     if not numbered:
         raise InputError(path, f"the {what} file is empty (no header line)")
     header_line, first = numbered[0]
-    delimiter = max(",\t;", key=first.count)
-    if first.count(delimiter) == 0:
-        delimiter = ","
-    reader = csv.reader([line for _, line in numbered], delimiter=delimiter)
-    parsed = [tuple(cell.strip() for cell in row) for row in reader]
+    delimiter = _delimiter(
+        path, header_line, first, numbered[1][1] if len(numbered) > 1 else None
+    )
+    if delimiter is None:
+        parsed = [tuple(line.split()) for _, line in numbered]
+    else:
+        reader = csv.reader([line for _, line in numbered], delimiter=delimiter)
+        parsed = [tuple(cell.strip() for cell in row) for row in reader]
     header = parsed[0]
     for n, row in zip([n for n, _ in numbered[1:]], parsed[1:], strict=True):
         if len(row) != len(header):
@@ -137,8 +216,77 @@ def read_csv(path: str | Path, *, what: str) -> Table:
         header=header,
         header_line=header_line,
         lines=tuple(n for n, _ in numbered[1:]),
-        rows=tuple(parsed[1:]),
+        delimiter=delimiter,
+        parsed=tuple(list(c) for c in zip(*parsed[1:], strict=True))
+        if len(parsed) > 1
+        else tuple([] for _ in header),
     )
+
+
+def _read_fast(path: Path, lines: list[str]) -> Table | None:
+    """The common case at C speed, or None to take the line-by-line path.
+
+    No comment lines (checked by the caller), no quotes, blank lines only before
+    the header, every data row with as many fields as the header: then
+    ``numpy.loadtxt`` (or splitting the joined rows once) gives the same cells as
+    :mod:`csv`, and the same floats as ``float``. Anything else (including every
+    malformed file) returns None, so that the reference path finds the problem
+    and reports it exactly as before.
+    """
+    h = 0
+    while h < len(lines) and not lines[h].strip():
+        h += 1
+    if h == len(lines):
+        return None
+    body = lines[h + 1 :]
+    delimiter = _delimiter(path, h + 1, lines[h], body[0] if body else None)
+    if delimiter is None:
+        return None
+    header = tuple(cell.strip() for cell in lines[h].split(delimiter))
+    n = len(header)
+    if n < 2 or '"' in lines[h]:
+        return None
+    if '"' in "".join(body):
+        return None
+    table = Table(
+        path=str(path),
+        header=header,
+        header_line=h + 1,
+        lines=range(h + 2, h + 2 + len(body)),
+        delimiter=delimiter,
+        body=body,
+    )
+    if not body:
+        return dataclasses.replace(table, parsed=tuple([] for _ in header))
+    # One C pass (np.loadtxt) over every column: floats where the first row has a
+    # number, strings elsewhere. It also checks that every row has n fields. Any
+    # failure (a text cell in a numeric column, a short row, ...) leaves the
+    # columns to be split in Python and checked cell by cell.
+    first = [cell.strip() for cell in body[0].split(delimiter)]
+    if len(first) != n:
+        return None
+    kinds = [np.float64 if is_number(c) else object for c in first]
+    dtype = np.dtype([(f"c{j}", k) for j, k in enumerate(kinds)])
+    try:
+        rec = np.loadtxt(body, dtype=dtype, delimiter=delimiter, comments=None, ndmin=1)
+    except (ValueError, TypeError):
+        counts = [line.count(delimiter) for line in body]
+        return table if counts.count(n - 1) == len(body) else None
+    if rec.shape[0] != len(body):
+        return None  # loadtxt skipped blank lines: the reference path reports them
+    numbers, text = {}, {}
+    for j, k in enumerate(kinds):
+        if k is object:
+            cells = rec[f"c{j}"].tolist()
+            text[j] = (
+                list(map(str.strip, cells)) if _SPACE.search("".join(cells)) else cells
+            )
+        else:
+            numbers[j] = np.ascontiguousarray(rec[f"c{j}"])
+    return dataclasses.replace(table, numbers=numbers, text=text)
+
+
+_SPACE = re.compile(r"\s")  # cells to strip (a tab delimiter included)
 
 
 def find_columns(
@@ -211,24 +359,43 @@ def parse_number(
     try:
         value = float(text)
     except ValueError:
-        raise table.error(row, column, "not a number", text, label=label) from None
+        hint = (
+            " (a decimal comma? write numbers with a decimal point)"
+            if is_number(text.replace(",", "."))
+            else ""
+        )
+        raise table.error(
+            row, column, f"not a number{hint}", text, label=label
+        ) from None
     if not math.isfinite(value):
         raise table.error(row, column, "expected a finite number", text, label=label)
     return value
 
 
-def parse_numbers(table: Table, column: int) -> np.ndarray:
-    """A whole column as finite float64 values (fast path, then the first bad cell)."""
-    cells = table.cells(column)
-    try:
-        values = np.array(cells, dtype=np.str_).astype(np.float64)
-    except ValueError:
-        values = None
+def parse_numbers(table: Table, column: int, *, slow: bool = False) -> np.ndarray:
+    """A whole column as finite float64 values (fast path, then the first bad cell).
+
+    ``slow=True`` converts through a NumPy string array (the reference path).
+    """
+    if slow:
+        values = try_numbers(table.cells(column), slow=True)
+    else:
+        values = table.numeric(column)
     if values is not None and np.all(np.isfinite(values)):
         return values
-    for row, text in enumerate(cells):
+    for row, text in enumerate(table.cells(column)):
         parse_number(table, row, column, text)
     raise AssertionError("unreachable: a bad cell was not found")  # pragma: no cover
+
+
+def try_numbers(cells: list[str], *, slow: bool = False) -> np.ndarray | None:
+    """The cells as float64 (NaN and inf included), or None if one is not a number."""
+    try:
+        if slow:
+            return np.array(cells, dtype=np.str_).astype(np.float64)
+        return np.array(cells, dtype=np.float64)
+    except ValueError:
+        return None
 
 
 def is_number(text: str) -> bool:
