@@ -104,9 +104,27 @@ def _cmd_calibrate_travel(args) -> int:
     return 0
 
 
+def _set_cpu_devices(n: int | None) -> None:
+    """Split the CPU into ``n`` JAX devices, so that sharded ensembles use ``n``
+    cores (XLA runs one program per device); must precede any JAX operation."""
+    import jax
+
+    if n is None:
+        return
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:
+        if len(jax.devices("cpu")) != n:
+            raise _Unavailable(
+                f"--cpu-devices {n}: JAX has already started with "
+                f"{len(jax.devices('cpu'))} CPU device(s) in this process"
+            ) from None
+
+
 def _run_scenario(scenario, args) -> int:
     import jax
 
+    _set_cpu_devices(args.cpu_devices)
     # tonnes are accounted in float64 so that the report's sums match to the bit
     jax.config.update("jax_enable_x64", True)
     from . import runner
@@ -233,6 +251,15 @@ def _add_run_options(p, out_default=None):
         "--no-progress",
         action="store_true",
         help="no progress bar (it is shown on terminals only anyway)",
+    )
+    p.add_argument(
+        "--cpu-devices",
+        type=_nonneg_int(1),
+        default=None,
+        metavar="D",
+        help="on a CPU, split it into D JAX devices so that the replicates of a "
+        "flow ensemble run on D cores (default: one device; GPUs are always all "
+        "used). Integer results do not depend on D, floats only in the last bits",
     )
 
 

@@ -159,6 +159,14 @@ def test_summary_hashes_files_and_fields(single_run):
     rows = _read(out / runner.REPORT)
     cells = sum(float(r[f"t_{m}"]) / CELL_T[m] for r in rows for m in CELL_T)
     assert int(iez.sum()) == round(cells)
+    # the netCDF copy holds the same fields (an independent writer and reader)
+    nc = io.read_netcdf(out / "fields" / "blocks.nc")
+    assert nc["shape"] == v["shape"] and nc["origin_m"] == pytest.approx(v["origin_m"])
+    assert set(nc["cell_data"]) == set(v["cell_data"])
+    for name, a in v["cell_data"].items():
+        b = nc["cell_data"][name]
+        np.testing.assert_array_equal(b.astype(a.dtype) if b.dtype == bool else b, a)
+    assert nc["units"]["d50_m"] == "m"
 
 
 def test_ensemble_report_is_the_statistics_of_the_replicates(ensemble_run):

@@ -47,9 +47,16 @@ def coupled(tmp_path_factory):
     """The bundled coupled demo, one replicate: (inputs, result, output folder)."""
     jax.config.update("jax_enable_x64", True)
     tmp = tmp_path_factory.mktemp("coupled")
-    # stress every 3rd period (2 readings + the initial one) keeps the test short
+    # stress every 3rd period (2 readings + the initial one) keeps the test short;
+    # figures and fields on for the stress outputs
     path = _copy(
-        tmp, "demo_coupled", lambda t: t.replace("interval = 1 ", "interval = 3 ")
+        tmp,
+        "demo_coupled",
+        lambda t: (
+            t.replace("interval = 1 ", "interval = 3 ")
+            .replace("figures = false", "figures = true")
+            .replace("fields = false", "fields = true")
+        ),
     )
     sc = runner.load_scenario(path)
     inputs = runner.build_inputs(sc)
@@ -91,6 +98,57 @@ def test_coupled_report_has_ordered_bccm_sizes_and_conserves_tonnes(coupled):
     assert c["period_days"] == [30.0] * P
     assert any(n.startswith("[coupling] coupled run") for n in s["notes"])
     assert s["totals_t"]["drawn_mean"] == pytest.approx(float(ton.sum()), rel=1e-12)
+
+
+def test_coupled_stress_fields_equal_an_independent_ca_stress(coupled):
+    """The .vti's sigma_v_MPa is ca_stress of the final flow state (built here from
+    the public coupled.stress_grid, with the run's s-field key), and sigma_v_ratio
+    is that over ca_stress of the undrawn model: same code path as the driver's
+    readings, but through ``key=`` (level-by-level normals), not the driver's
+    pre-drawn ``eps``."""
+    pytest.importorskip("pyevtk")
+    from jaxcave import coupled as cp, flow, io
+    from jaxcave.stress import CAStressParams, FlowCondition, ca_stress
+
+    inputs, res, out = coupled
+    c = inputs.coupling.stress
+    skey = cp.stress_key_for(jax.random.key(inputs.scenario.seed))
+
+    def sigma(state):
+        grid, h = cp.stress_grid(state, c.window)
+        r = ca_stress(
+            grid,
+            CAStressParams(c.E, c.mu_s, c.sigma_s),
+            key=skey,
+            flow=FlowCondition(c.R, c.E_min, movement_height_m=h),
+            boundary=c.boundary,
+        )
+        return np.where(np.asarray(flow.cell_markers(state)) >= 0, r.stress_Pa, np.nan)
+
+    final = jax.tree.map(lambda x: x[0], res.states)
+    s1 = sigma(final)
+    s0 = sigma(flow.init_state(inputs.block_model, inputs.drawpoints))
+    vti = io.read_vti(out / "fields" / "blocks.vti")["cell_data"]
+    got = vti["sigma_v_MPa"]
+    assert got.shape == inputs.block_model.shape
+    # NaN exactly where the final state has no parcel
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(s1))
+    assert np.nanmax(s1) > 0
+    # same sums in the same order; the s field of eps equals key's to the bit
+    np.testing.assert_allclose(got, s1 / 1e6, rtol=1e-12, atol=0)
+    ok = np.isfinite(s1) & (s0 > 0)
+    np.testing.assert_allclose(vti["sigma_v_ratio"][ok], (s1 / s0)[ok], rtol=1e-12)
+    assert np.isnan(vti["sigma_v_ratio"][~ok]).all()
+    # the draw relaxes the stress somewhere (ratio < 1) and arches it elsewhere
+    assert np.nanmin(vti["sigma_v_ratio"]) < 1 < np.nanmax(vti["sigma_v_ratio"])
+    for name in ("stress.png", "stress_extraction_level.png"):
+        png = (out / "figures" / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000, name
+    # the probe series: row 0 is the pre-draw reading (ratio 1), then every 3rd
+    ps = res.stress["probes"]
+    assert ps["names"] == ["drawpoints", "pillars"]
+    np.testing.assert_array_equal(ps["period"], [0, 3, 6])
+    np.testing.assert_allclose(ps["ratio"][0], 1.0, rtol=1e-12)
 
 
 def _zero_coupling(text):

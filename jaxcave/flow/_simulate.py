@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from ..parallel._sharding import REPLICATE_AXIS, _global_batch, replicate_mesh
 from ._kernel import PeriodRecord, run_period
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import resolve_backend
@@ -109,18 +112,46 @@ def simulate_ensemble(
     keys: jax.Array,
     progress: bool | None = None,
     backend: str = "jax",
+    mesh=None,
 ) -> tuple[FlowState, PeriodRecord]:
     """Replicates of :func:`simulate`, one per key, vmapped in one compiled call per
-    period. Returns the batched final states and histories (leading axis R).
-    With ``backend="native"`` the replicates of a period run on a thread pool (one
-    per CPU core)."""
+    period, sharded over devices.
+
+    Args:
+        block_model, drawpoints, schedule, params: as :func:`simulate`.
+        keys: ``(R,)`` keys, replicate ``r`` uses ``keys[r]`` exactly as
+            ``simulate(..., key=keys[r])``.
+        progress: tqdm bar over periods.
+        backend: ``"jax"`` (default): the replicate axis is sharded over the
+            devices of ``mesh`` (a 1-D mesh with axis ``"replicate"``, see
+            :func:`jaxcave.parallel.replicate_mesh`; default ``None``: every
+            device of the job, across hosts after ``jax.distributed.initialize()``).
+            States and keys are laid out with ``NamedSharding(mesh,
+            PartitionSpec("replicate"))`` (R padded to a multiple of the device
+            count by repeating the first keys; the padding is dropped) and each
+            device runs ``vmap`` of the period on its own replicates
+            (``jax.shard_map``, no communication). With one device this is the
+            plain vmapped call. ``"native"``: the replicates of a period run on a
+            thread pool (one per CPU core), on the host.
+
+    Returns:
+        The batched final states and histories (leading axis R; sharded over the
+        mesh when it has several devices). Integer results (cell moves, markers,
+        the extraction log) are identical to the unsharded run; floats agree to a
+        few ulp (XLA may vectorise a batch differently per device).
+    """
     sched = make_schedule(drawpoints, schedule)
     backend = resolve_backend(backend)
     st0 = init_state(
         block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
     )
     R = keys.shape[0]
-    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (R, *x.shape)), st0)
+    if R < 1:
+        raise ValueError(f"keys: expected at least one replicate, got {keys.shape}")
+    step, keys, R_pad = _ensemble_step(backend, mesh, keys)
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (R_pad, *x.shape)), st0)
+    if step is not _run_period_vmap:
+        states = jax.tree.map(lambda x: _global_batch(x, step.sharding), states)
     dt = st0.parcel_density.dtype
     records = []
     for p in tqdm(
@@ -128,11 +159,72 @@ def simulate_ensemble(
         desc="flow periods",
         disable=None if progress is None else not progress,
     ):
-        states, rec = _run_period_vmap(
-            states, jnp.asarray(sched[p], dt), params, keys, backend
-        )
+        states, rec = step(states, jnp.asarray(sched[p], dt), params, keys, backend)
         records.append(rec)
-    return states, jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)
+    history = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)
+    if R_pad != R:
+        states, history = jax.tree.map(lambda x: x[:R], (states, history))
+    return states, history
+
+
+class _ShardedPeriod:
+    """``_run_period_vmap`` with the replicate axis split over a device mesh."""
+
+    def __init__(self, mesh):
+        from jax.sharding import NamedSharding, PartitionSpec
+
+        spec = PartitionSpec(REPLICATE_AXIS)
+        self.sharding = NamedSharding(mesh, spec)
+
+        @eqx.filter_jit
+        def step(states, tonnes, params, keys, backend="jax"):
+            arrays, static = eqx.partition(params, eqx.is_array)
+
+            def body(st, t, arr, k):
+                prm = eqx.combine(arr, static)
+                return jax.vmap(
+                    lambda s, kk: run_period(s, t, prm, key=kk, backend=backend)
+                )(st, k)
+
+            return jax.shard_map(
+                body,
+                mesh=mesh,
+                in_specs=(spec, PartitionSpec(), PartitionSpec(), spec),
+                out_specs=spec,
+                check_vma=False,
+            )(states, tonnes, arrays, keys)
+
+        self._step = step
+
+    def __call__(self, states, tonnes, params, keys, backend):
+        return self._step(states, tonnes, params, keys, backend)
+
+
+@functools.lru_cache(maxsize=8)
+def _sharded_period(mesh) -> _ShardedPeriod:
+    # one compiled step per mesh, reused by later ensembles of the same shapes
+    return _ShardedPeriod(mesh)
+
+
+def _ensemble_step(backend, mesh, keys):
+    """The per-period call, the (padded, placed) keys and the padded count."""
+    if backend != "jax":
+        return _run_period_vmap, keys, keys.shape[0]
+    m = replicate_mesh() if mesh is None else mesh
+    if m.axis_names != (REPLICATE_AXIS,):
+        raise ValueError(
+            f"mesh: expected one axis named {REPLICATE_AXIS!r}, got {m.axis_names}"
+        )
+    n_dev = m.devices.size
+    if n_dev == 1:
+        return _run_period_vmap, keys, keys.shape[0]
+    R = keys.shape[0]
+    pad = (-R) % n_dev
+    if pad:
+        reps = -(-pad // R)
+        keys = jnp.concatenate([keys] * (reps + 1))[: R + pad]
+    step = _sharded_period(m)
+    return step, _global_batch(keys, step.sharding), R + pad
 
 
 def simulate_scan(

@@ -68,7 +68,30 @@ def _material_plot(ax, inputs, mat, j, k, view, title):
     cb.ax.set_yticklabels(labels)
 
 
-def write_figures(inputs: FlowInputs, fields: dict, bands: dict, out: Path) -> list:
+def _footprint_outlines(ax, inputs):
+    """Outline each footprint cell, one colour per drawpoint (a one-cell footprint
+    is the cell under the marker)."""
+    from matplotlib.patches import Rectangle
+
+    t = inputs.table
+    h = t.cell_size_m
+    for d, fp in enumerate(inputs.drawpoints.cells):
+        for i, j, _ in fp:
+            x = t.origin_m[0] + (i - 0.5) * h
+            y = t.origin_m[1] + (j - 0.5) * h
+            ax.add_patch(
+                Rectangle((x, y), h, h, fill=False, lw=1.5, ec=f"C{(d + 3) % 10}")
+            )
+
+
+def write_figures(
+    inputs: FlowInputs,
+    fields: dict,
+    bands: dict,
+    out: Path,
+    *,
+    probes: dict | None = None,
+) -> list:
     """Write the figures into ``out`` and return their paths.
 
     Args:
@@ -77,6 +100,8 @@ def write_figures(inputs: FlowInputs, fields: dict, bands: dict, out: Path) -> l
         bands: cumulative tonnes and dilution per replicate, ``(R, P, D)`` arrays
             under ``cum_tonnes`` and ``cum_dilution_pct``.
         out: the folder.
+        probes: coupled runs with stress: the extraction-level probe series
+            (``names``, ``period``, ``mass_drawn_t``, ``ratio`` (T, n)).
     """
     import matplotlib
 
@@ -100,8 +125,9 @@ def write_figures(inputs: FlowInputs, fields: dict, bands: dict, out: Path) -> l
     k0 = int(min(fp[0][2] for fp in inputs.drawpoints.cells))
     _material_plot(
         ax, inputs, np.where(fields["cave"], fields["material"], -1), j, k0, "plan",
-        "drawpoint layout on the material (grey: solid rock)",
+        "drawpoint layout and footprints on the material (grey: solid rock)",
     )  # fmt: skip
+    _footprint_outlines(ax, inputs)
     for r in inputs.records:
         ax.plot(r.easting_m, r.northing_m, "k^", ms=8)
         ax.annotate(r.name, (r.easting_m, r.northing_m), xytext=(4, 4),
@@ -161,4 +187,51 @@ def write_figures(inputs: FlowInputs, fields: dict, bands: dict, out: Path) -> l
     ax.set_ylabel("cumulative dilution (%)")
     ax.legend(fontsize=8)
     save(fig, "dilution.png")
+
+    if "sigma_v_MPa" in fields:
+        _stress_figures(inputs, fields, probes, j, k, R, plt, save)
     return paths
+
+
+def _stress_figures(inputs, fields, probes, j, k, R, plt, save):
+    rep = "" if R == 1 else " (replicate 0)"
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    s = fields["sigma_v_MPa"]
+    ratio = fields["sigma_v_ratio"]
+    finite = ratio[np.isfinite(ratio)]
+    top = max(2.0, float(np.nanpercentile(finite, 99))) if finite.size else 2.0
+    for row, (f, name, unit, kw) in enumerate(
+        [
+            (s, "vertical stress after the draw", "sigma_v (MPa)",
+             {"cmap": "viridis", "vmin": 0.0}),
+            (ratio, "sigma_v / pre-draw sigma_v after the draw", "ratio (-)",
+             {"cmap": "RdBu_r", "vmin": 0.0, "vmax": top}),
+        ]
+    ):  # fmt: skip
+        for col, view in enumerate(("section", "plan")):
+            ax = axes[row, col]
+            im = _show(ax, inputs, f, j, k, view, title=name + rep, **kw)
+            ax.set_facecolor("lightgrey")
+            fig.colorbar(im, ax=ax, shrink=0.8, label=unit)
+    save(fig, "stress.png")
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    if probes is not None and len(probes["period"]) > 1:
+        k0 = min(c[2] for fp in inputs.drawpoints.cells for c in fp)
+        z = inputs.table.origin_m[2] + k0 * inputs.table.cell_size_m
+        x = np.asarray(probes["mass_drawn_t"], float)
+        for n, name in enumerate(probes["names"]):
+            ax.plot(x, np.asarray(probes["ratio"])[:, n], "-o", ms=3, label=name)
+        ax.axhline(1.0, color="grey", lw=0.8)
+        ax.set_xlabel("cumulative tonnes drawn (t)")
+        ax.set_ylabel("sigma_v / pre-draw sigma_v (-)")
+        ax.set_title(
+            "mean vertical stress ratio on the extraction level\n"
+            f"(Elevation {z:g} m): drawpoint cells vs the other caved cells{rep}",
+            fontsize=9,
+        )
+        ax.legend(fontsize=8)
+    else:
+        ax.set_axis_off()
+        ax.text(0.5, 0.5, "one stress reading only", ha="center")
+    save(fig, "stress_extraction_level.png")

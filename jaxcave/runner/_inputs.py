@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import flow, io
 from ..io._block_model import MASSFLOW_NUMERIC
+from ._footprints import drawpoint_footprints
 from ._scenario import Scenario, ScenarioError
 
 __all__ = ["CoupledModels", "FlowInputs", "build_inputs"]
@@ -29,7 +30,8 @@ class FlowInputs:
         table: the block model as read (origin, cell size, every column).
         block_model: the flow model's block model (material ids, density kg/m^3,
             d50 m, cave mask, grade attributes).
-        drawpoints: the flow model's drawpoints (one cell each).
+        drawpoints: the flow model's drawpoints (one cell each, or the footprints
+            of ``[drawpoints]``).
         records: the drawpoints as read (names, coordinates, drawbells).
         schedule: tonnes ``(periods, drawpoints)``, float64.
         periods: period labels as in the schedule file.
@@ -120,6 +122,27 @@ def _materials(table, scenario):
     return col, ids, tuple(str(i) for i in range(int(ids.max()) + 1))
 
 
+def _cave_mask(scenario: Scenario, table: io.BlockModelTable):
+    """The cave mask of ``inputs.cave_surface`` or ``inputs.cave_dxf`` (or None)."""
+    if scenario.cave_surface is not None:
+        return io.read_cave_surface_csv(scenario.cave_surface, table)
+    if scenario.cave_dxf is None:
+        return None
+    read = getattr(io, "read_cave_dxf", None)
+    if read is None:
+        raise ScenarioError(
+            scenario.path,
+            "this jaxcave has no DXF reader (jaxcave.io.read_cave_dxf); give the "
+            "cave back as inputs.cave_surface (CSV) instead",
+            field="inputs.cave_dxf",
+            value=str(scenario.cave_dxf.name),
+        )
+    layers = (
+        None if scenario.cave_dxf_layers is None else list(scenario.cave_dxf_layers)
+    )
+    return np.asarray(read(scenario.cave_dxf, table, layers=layers), bool)
+
+
 def build_inputs(scenario: Scenario) -> FlowInputs:
     """Read a scenario's input files and build the flow simulator's inputs.
 
@@ -127,8 +150,10 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     (a column or one value), density in kg/m^3 (the ``jaxcave.io`` density column,
     t/m^3 columns such as MassFlow's ``SolidsDen`` converted, or one value), and the
     grade columns carried with the material. Drawpoints are placed in the cell that
-    contains them; the cave-surface file, when given, makes the cave mask (cells
-    below the surface are caved, the rest solid rock).
+    contains them, or get the footprints of the scenario's ``[drawpoints]`` table
+    (:func:`jaxcave.runner._footprints.drawpoint_footprints`); the cave-surface CSV
+    or cave DXF, when given, makes the cave mask (cells below the surface are
+    caved, the rest solid rock).
 
     Returns:
         A :class:`FlowInputs`. Raises :class:`ScenarioError` or
@@ -206,11 +231,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
             grades.append(c)
         grades = tuple(grades)
 
-    cave = (
-        None
-        if scenario.cave_surface is None
-        else io.read_cave_surface_csv(scenario.cave_surface, table)
-    )
+    cave = _cave_mask(scenario, table)
     records = tuple(io.read_drawpoints_csv(scenario.drawpoints, table))
     names = [r.name for r in records]
     plan = io.read_schedule_csv(scenario.schedule, names)
@@ -255,12 +276,21 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         )
     except ValueError as e:
         raise ScenarioError(table.path, str(e)) from None
-    dps = flow.Drawpoints(names, [r.cell for r in records])
+    dps = flow.Drawpoints(names, drawpoint_footprints(scenario, records, table))
     try:
         dps.validate(bm)
     except ValueError as e:
-        note = "" if cave is None else f" (cave mask from {scenario.cave_surface.name})"
-        raise ScenarioError(scenario.drawpoints, f"{e}{note}") from None
+        src = scenario.cave_surface or scenario.cave_dxf
+        note = "" if src is None else f" (cave mask from {src.name})"
+        if scenario.footprint_m is None and not scenario.drawbells:
+            raise ScenarioError(scenario.drawpoints, f"{e}{note}") from None
+        field = "footprint_m" if scenario.footprint_m is not None else "drawbells"
+        raise ScenarioError(
+            scenario.path,
+            f"{e}{note} (footprints from {scenario.drawpoints.name})",
+            field=f"drawpoints.{field}",
+            value=list(scenario.footprint_m) if field == "footprint_m" else True,
+        ) from None
     params = flow.FlowParams(scenario.n, scenario.m, scenario.threshold)
     return FlowInputs(
         scenario=scenario,

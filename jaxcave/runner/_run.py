@@ -20,12 +20,13 @@ import time
 from importlib import metadata
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import flow
-from ..io import write_csv, write_vti
+from ..io import write_csv, write_netcdf, write_vti
 from ._inputs import FlowInputs, build_inputs
 from ._report import ensemble_report_columns, report_columns
 from ._scenario import Scenario, ScenarioError, load_scenario
@@ -40,6 +41,16 @@ __all__ = [
 ]
 
 REPORT = "drawpoint_report.csv"
+# units of the 3D fields of run_fields (netCDF attributes; "1": a fraction)
+FIELD_UNITS = {
+    "d50_m": "m",
+    "d50_final_m": "m",
+    "origin_elevation_m": "m",
+    "extraction_zone": "1",
+    "movement_zone": "1",
+    "sigma_v_MPa": "MPa",
+    "sigma_v_ratio": "1",
+}
 REPLICATE_REPORT = "drawpoint_report_replicates.csv"
 SUMMARY = "summary.json"
 
@@ -63,6 +74,11 @@ class RunResult:
             ``stress_time_MPa_day``, ``d50_cell_m``); else None.
         coupled_timings: coupled runs: wall seconds in flow, stress and
             fragmentation summed over replicates; else None.
+        stress: coupled runs with stress, replicate 0: ``sigma_v0_Pa`` (the
+            static field before the draw) and ``sigma_v_Pa`` (after the last
+            period), (nx, ny, nz) with NaN where there is no parcel; and the
+            extraction-level probes ``probes`` (``names``, ``period``,
+            ``mass_drawn_t``, ``ratio`` (T, n)); else None.
     """
 
     inputs: FlowInputs
@@ -73,6 +89,7 @@ class RunResult:
     seconds: float
     frag_report: dict | None = None
     coupled_timings: dict | None = None
+    stress: dict | None = None
 
 
 def simulate_scenario(
@@ -120,6 +137,7 @@ def _simulate_coupled(inputs, args, R, seed, key, progress, t0) -> RunResult:
 
     c = inputs.coupling
     keys = [key] if R == 1 else list(jax.random.split(key, R))
+    probes = () if c.stress is None else extraction_probes(inputs)
     runs = [
         simulate_coupled(
             *args,
@@ -128,8 +146,9 @@ def _simulate_coupled(inputs, args, R, seed, key, progress, t0) -> RunResult:
             fragmentation=c.fragmentation,
             period_days=c.period_days,
             progress=progress,
+            probes=probes if r == 0 else (),
         )
-        for k in keys
+        for r, k in enumerate(keys)
     ]
     st, h = jax.tree.map(lambda *x: jnp.stack(x), *[(r.state, r.history) for r in runs])
     jax.block_until_ready(h)
@@ -145,7 +164,61 @@ def _simulate_coupled(inputs, args, R, seed, key, progress, t0) -> RunResult:
         k: float(sum(r.timings[k] for r in runs)) for k in ("flow", "stress",
                                                              "fragmentation")
     }  # fmt: skip
-    return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0, frag, timings)
+    stress = None
+    if c.stress is not None:
+        stress = _stress_fields(inputs, runs[0].state, keys[0])
+        ps = runs[0].probes
+        stress["probes"] = {
+            "names": list(ps.names),
+            "period": np.asarray(ps.period),
+            "mass_drawn_t": np.asarray(ps.mass_drawn_t),
+            "ratio": np.asarray(ps.ratio),
+        }
+    return RunResult(
+        inputs, R, seed, st, h, time.perf_counter() - t0, frag, timings, stress
+    )
+
+
+def extraction_probes(inputs: FlowInputs) -> tuple:
+    """Load-cell probes on the extraction level (the lowest drawpoint level): the
+    drawpoint cells (``drawpoints``) and the other caved cells of that level
+    (``pillars``, absent when there are none)."""
+    from ..coupled import LoadCellProbe
+
+    k0 = min(c[2] for fp in inputs.drawpoints.cells for c in fp)
+    dp = sorted({(i, j) for fp in inputs.drawpoints.cells for i, j, k in fp if k == k0})
+    gran = np.asarray(inputs.block_model.granular)[:, :, k0]
+    pil = [(int(i), int(j)) for i, j in np.argwhere(gran) if (i, j) not in set(dp)]
+    probes = [LoadCellProbe("drawpoints", dp, level=k0)]
+    if pil:
+        probes.append(LoadCellProbe("pillars", pil, level=k0))
+    return tuple(probes)
+
+
+@eqx.filter_jit
+def _sigma_v(state, coupling, eps):
+    from ..coupled import coupled_stress, stress_grid
+
+    grid, h = stress_grid(state, coupling.window, coupling.E_min.values.dtype)
+    res = coupled_stress(grid, h, coupling, key=None, eps=eps, save_field=True)
+    parcel = flow.cell_markers(state) >= 0
+    return jnp.where(parcel, res.stress_Pa, jnp.nan)
+
+
+def _stress_fields(inputs: FlowInputs, final: flow.FlowState, key) -> dict:
+    """sigma_v before the draw and after it (one replicate), the same s field as
+    the coupled run (:func:`jaxcave.coupled.stress_key_for`): two fields, not one
+    per reading, so a mine grid costs two arrays."""
+    from ..coupled import s_field_normals, stress_key_for
+
+    c = inputs.coupling.stress
+    bm = inputs.block_model
+    eps = s_field_normals(stress_key_for(key), bm.shape, c.E_min.values.dtype)
+    st0 = flow.init_state(bm, inputs.drawpoints, log_capacity=1)
+    return {
+        "sigma_v0_Pa": np.asarray(_sigma_v(st0, c, eps)),
+        "sigma_v_Pa": np.asarray(_sigma_v(final, c, eps)),
+    }
 
 
 def run_fields(result: RunResult) -> dict[str, np.ndarray]:
@@ -155,7 +228,11 @@ def run_fields(result: RunResult) -> dict[str, np.ndarray]:
     ``d50_final_m``, ``origin_elevation_m``: what is in each cell after the draw
     (replicate 0; -1 / NaN where the cell is empty, air or solid); and
     ``extraction_zone``, ``movement_zone``: the fraction of replicates in which the
-    block was extracted / moved (0 or 1 for a single run).
+    block was extracted / moved (0 or 1 for a single run). Coupled runs with
+    stress add ``sigma_v_MPa`` (vertical stress after the draw, replicate 0, NaN
+    where there is no parcel) and ``sigma_v_ratio`` (that over the static
+    pre-draw sigma_v of the same cell; NaN where either is undefined or the
+    pre-draw stress is 0).
     """
     inp, st = result.inputs, result.states
     bm = inp.block_model
@@ -167,7 +244,7 @@ def run_fields(result: RunResult) -> dict[str, np.ndarray]:
     z0, h = inp.table.origin_m[2], inp.table.cell_size_m
     iez = jax.vmap(flow.extraction_zone)(st)
     imz = jax.vmap(flow.movement_zone)(st)
-    return {
+    out = {
         "material": np.asarray(bm.material),
         "d50_m": np.asarray(bm.d50),
         "cave": np.asarray(bm.cave),
@@ -179,6 +256,13 @@ def run_fields(result: RunResult) -> dict[str, np.ndarray]:
         "extraction_zone": np.asarray(jnp.mean(iez.astype(jnp.float32), axis=0)),
         "movement_zone": np.asarray(jnp.mean(imz.astype(jnp.float32), axis=0)),
     }
+    if result.stress is not None:
+        s0 = np.asarray(result.stress["sigma_v0_Pa"], float)
+        s1 = np.asarray(result.stress["sigma_v_Pa"], float)
+        ok = np.isfinite(s0) & np.isfinite(s1) & (s0 > 0)
+        out["sigma_v_MPa"] = s1 / 1e6
+        out["sigma_v_ratio"] = np.where(ok, s1 / np.where(ok, s0, 1.0), np.nan)
+    return out
 
 
 def coupling_note(scenario: Scenario | None = None) -> str:
@@ -203,7 +287,10 @@ def _sha256(path: Path) -> str:
 
 def _versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
-    for pkg in ("jaxcave", "jax", "jaxlib", "equinox", "numpy", "matplotlib", "pyevtk"):
+    for pkg in (
+        "jaxcave", "jax", "jaxlib", "equinox", "numpy", "scipy", "matplotlib",
+        "pyevtk", "ezdxf",
+    ):  # fmt: skip
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -235,7 +322,8 @@ def write_outputs(
     Returns:
         The output folder. Files: ``drawpoint_report.csv`` (ensemble: means and
         percentiles, plus ``drawpoint_report_replicates.csv``), ``figures/*.png``,
-        ``fields/blocks.vti`` and ``summary.json`` (written last).
+        ``fields/blocks.nc`` (netCDF), ``fields/blocks.vti`` (VTK) and
+        ``summary.json`` (written last).
     """
     inp, sc = result.inputs, result.inputs.scenario
     out = Path(out).resolve()
@@ -267,10 +355,24 @@ def write_outputs(
                 for k in ("cum_tonnes", "cum_dilution_pct")
             }
             bands["percentiles"] = sc.percentiles
-            files += write_figures(inp, fields, bands, stage / "figures")
+            probes = None if result.stress is None else result.stress["probes"]
+            files += write_figures(inp, fields, bands, stage / "figures", probes=probes)
         if sc.fields:
+            (stage / "fields").mkdir()
+            files.append(
+                write_netcdf(
+                    stage / "fields" / "blocks.nc",
+                    fields,
+                    origin_m=inp.table.origin_m,
+                    cell_size_m=inp.table.cell_size_m,
+                    units={k: u for k, u in FIELD_UNITS.items() if k in fields},
+                    attributes={
+                        "title": sc.name,
+                        "source": f"jaxcave {_versions()['jaxcave']}",
+                    },
+                )
+            )
             try:
-                (stage / "fields").mkdir()
                 files.append(
                     write_vti(
                         stage / "fields" / "blocks.vti",
@@ -306,6 +408,16 @@ def write_outputs(
             "diluent": list(sc.diluent),
             "grades": list(inp.grade_names),
             "drawpoints": list(inp.drawpoints.names),
+            "footprints": {
+                "footprint_m": None if sc.footprint_m is None else list(sc.footprint_m),
+                "drawbells": sc.drawbells,
+                "cells": {
+                    name: [list(c) for c in fp]
+                    for name, fp in zip(
+                        inp.drawpoints.names, inp.drawpoints.cells, strict=True
+                    )
+                },
+            },
             "periods": list(inp.periods),
             "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
             "replicates": R,
@@ -326,6 +438,8 @@ def write_outputs(
             "notes": notes,
             "versions": _versions(),
             "device": str(jax.devices()[0]),
+            # replicates are sharded over these (flow-only ensembles)
+            "n_devices": jax.device_count(),
             "x64": bool(jax.config.jax_enable_x64),
             "timings_s": timing,
         }

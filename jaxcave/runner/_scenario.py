@@ -70,6 +70,12 @@ class Scenario:
         coupling: the ``[coupling]`` table as written, or None.
         coupled: the validated ``[coupling]`` table
             (:class:`jaxcave.runner.CouplingSpec`), or None: flow only.
+        footprint_m: ``[drawpoints] footprint_m``: the (wx, wy) rectangle, m,
+            each drawpoint draws from; None: the cell containing it.
+        drawbells: ``[drawpoints] drawbells``: drawpoints sharing a drawbell id
+            share the bell's footprint (split by nearest drawpoint).
+        cave_dxf: optional cave-shape DXF (exclusive with ``cave_surface``).
+        cave_dxf_layers: the DXF layers to read (None: all).
     """
 
     path: Path
@@ -94,6 +100,10 @@ class Scenario:
     fields: bool
     coupling: Mapping[str, Any] | None
     coupled: Any = None
+    footprint_m: tuple[float, float] | None = None
+    drawbells: bool = False
+    cave_dxf: Path | None = None
+    cave_dxf_layers: tuple[str, ...] | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -105,13 +115,25 @@ class Scenario:
         }
         if self.cave_surface is not None:
             files["cave_surface"] = self.cave_surface
+        if self.cave_dxf is not None:
+            files["cave_dxf"] = self.cave_dxf
         return files
 
 
 # table -> allowed keys; a key not listed is a typo until proven otherwise
 _SCHEMA: dict[str, frozenset[str]] = {
     "scenario": frozenset({"name", "description"}),
-    "inputs": frozenset({"block_model", "drawpoints", "schedule", "cave_surface"}),
+    "inputs": frozenset(
+        {
+            "block_model",
+            "drawpoints",
+            "schedule",
+            "cave_surface",
+            "cave_dxf",
+            "cave_dxf_layers",
+        }
+    ),
+    "drawpoints": frozenset({"footprint_m", "drawbells"}),
     "block_model": frozenset({"material", "d50", "density_kg_m3", "grades"}),
     "flow": frozenset({"n", "m", "threshold"}),
     "dilution": frozenset({"diluent"}),
@@ -264,13 +286,47 @@ def load_scenario(path: str | Path) -> Scenario:
     from ._coupling import parse_coupling
 
     coupled = parse_coupling(path, data.get("coupling"))
+    fp = r.get("drawpoints", "footprint_m", None)
+    if fp is not None:
+        if (
+            not isinstance(fp, list)
+            or len(fp) != 2
+            or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in fp
+            )
+            or not all(math.isfinite(v) and v >= 0 for v in fp)
+        ):
+            raise r.error(
+                "drawpoints.footprint_m",
+                "expected [wx, wy]: two numbers >= 0 (m, Easting and Northing)",
+                fp,
+            )
+        fp = (float(fp[0]), float(fp[1]))
+    cave_surface = r.file("inputs", "cave_surface", required=False)
+    cave_dxf = r.file("inputs", "cave_dxf", required=False)
+    if cave_surface is not None and cave_dxf is not None:
+        raise r.error(
+            "inputs.cave_dxf",
+            "give either inputs.cave_surface or inputs.cave_dxf, not both",
+            r.get("inputs", "cave_dxf"),
+        )
+    layers = r.strings("inputs", "cave_dxf_layers", None)
+    if layers is not None:
+        if cave_dxf is None:
+            raise r.error(
+                "inputs.cave_dxf_layers", "needs inputs.cave_dxf", list(layers)
+            )
+        if not layers:
+            raise r.error(
+                "inputs.cave_dxf_layers", "expected at least one layer name", []
+            )
     return Scenario(
         path=path,
         name=r.string("scenario", "name", path.stem),
         block_model=r.file("inputs", "block_model"),
         drawpoints=r.file("inputs", "drawpoints"),
         schedule=r.file("inputs", "schedule"),
-        cave_surface=r.file("inputs", "cave_surface", required=False),
+        cave_surface=cave_surface,
         material_column=r.string("block_model", "material"),
         d50_column=d50_column,
         d50_m=d50_m,
@@ -287,6 +343,10 @@ def load_scenario(path: str | Path) -> Scenario:
         fields=r.boolean("outputs", "fields", True),
         coupling=data.get("coupling"),
         coupled=coupled,
+        footprint_m=fp,
+        drawbells=r.boolean("drawpoints", "drawbells", False),
+        cave_dxf=cave_dxf,
+        cave_dxf_layers=layers,
     )
 
 

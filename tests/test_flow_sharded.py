@@ -1,0 +1,154 @@
+"""``flow.simulate_ensemble`` sharded over several (forced host) devices equals the
+unsharded run on one device, and the runner writes the same report either way."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import jax
+import pytest
+
+from jaxcave import flow
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+MODEL = textwrap.dedent(
+    """
+    import numpy as np
+    from jaxcave import flow
+
+    def model():
+        rng = np.random.default_rng(3)
+        nx, ny, nz = 7, 6, 8
+        mat = rng.integers(0, 2, (nx, ny, nz)).astype(np.int32)
+        bm = flow.BlockModel(
+            mat, rng.uniform(1800, 3000, mat.shape), rng.uniform(0.05, 1.0, mat.shape),
+            attributes={"cu": rng.random(mat.shape)},
+        )
+        dps = flow.Drawpoints(["a", "b", "c"], [(1, 1, 0), [(4, 3, 0), (5, 3, 0)],
+                                                (2, 4, 0)])
+        sched = rng.uniform(50, 400, (3, 3))
+        return bm, dps, sched, flow.FlowParams(n=3.0, m=0.4)
+    """
+)
+
+
+def _model():
+    ns = {}
+    exec(MODEL, ns)  # the same model in this process and in the subprocess
+    return ns["model"]()
+
+
+def test_bad_mesh():
+    # one device = the plain vmapped call: tests/test_flow_simulate.py's ensemble
+    # tests (replicates equal single runs) run through it with mesh=None
+    from jax.sharding import Mesh
+
+    bm, dps, sched, prm = _model()
+    keys = jax.random.split(jax.random.key(1), 3)
+    with pytest.raises(ValueError, match="one axis named 'replicate'"):
+        flow.simulate_ensemble(
+            bm, dps, sched, prm, keys=keys, progress=False,
+            mesh=Mesh(jax.devices()[:1], ("x",)),
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="at least one replicate"):
+        flow.simulate_ensemble(bm, dps, sched, prm, keys=keys[:0], progress=False)
+
+
+SCRIPT = textwrap.dedent(
+    """
+    import sys, jax
+    import numpy as np
+    from jaxcave import _cli
+    _cli._set_cpu_devices(4)  # what `jaxcave run --cpu-devices 4` does first
+    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_numpy_dtype_promotion", "strict")
+    assert jax.device_count() == 4, jax.devices()
+    from jaxcave import flow, runner
+    from jaxcave.parallel import replicate_mesh
+
+    # the scenario's own inputs, so the runner below reuses the compiled step
+    inp = runner.build_inputs(runner.load_scenario(sys.argv[1]))
+    args = (inp.block_model, inp.drawpoints, inp.schedule, inp.params)
+    keys = jax.random.split(jax.random.key(0), 6)   # 6 = 4 + 2: padding needed
+    one = replicate_mesh(jax.devices()[:1])
+    ref = flow.simulate_ensemble(*args, keys=keys, progress=False, mesh=one)
+    out = flow.simulate_ensemble(*args, keys=keys, progress=False)
+    flat = jax.tree_util.tree_leaves_with_path
+    refs = {jax.tree_util.keystr(p): v for p, v in flat(ref)}
+    for path, x in flat(out):
+        y = refs[jax.tree_util.keystr(path)]
+        assert x.shape == y.shape, (path, x.shape, y.shape)
+        assert len(x.sharding.device_set) == 4, (path, x.sharding)
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind in "biu":
+            assert np.array_equal(x, y), path
+        else:
+            # floats: the same sums, possibly vectorised differently per device
+            np.testing.assert_allclose(x, y, rtol=4 * np.finfo(x.dtype).eps, atol=0)
+    assert len(ref[0].grid.sharding.device_set) == 1
+    # the runner, --replicates 6, on the 4 devices: report compared by the parent
+    rc = _cli.main(["run", sys.argv[1], "--out", sys.argv[2], "--replicates", "6",
+                    "--no-progress", "--cpu-devices", "4"])
+    assert rc == 0, rc
+    print("OK")
+    """
+)
+
+
+def test_four_forced_host_devices_equal_one_device(tmp_path):
+    import shutil
+
+    from jaxcave import _cli, runner
+
+    sc = tmp_path / "sc"
+    shutil.copytree(runner.bundled_scenario_path().parent, sc)
+    toml = sc / "demo.toml"
+    toml.write_text(
+        toml.read_text()
+        .replace("figures = true", "figures = false")
+        .replace("fields = true", "fields = false")
+    )
+    env = dict(os.environ)
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT, str(toml), str(tmp_path / "four")],
+        env=env,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    # meanwhile, the same scenario on this process's single device
+    assert jax.device_count() == 1
+    rc = _cli.main(
+        ["run", str(toml), "--out", str(tmp_path / "one"), "--replicates", "6",
+         "--no-progress"]
+    )  # fmt: skip
+    assert rc == 0
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "OK" in stdout
+    for name in (runner.REPORT, runner.REPLICATE_REPORT):
+        a = (tmp_path / "one" / name).read_text()
+        b = (tmp_path / "four" / name).read_text()
+        assert a == b, name
+    summary = json.loads((tmp_path / "four" / runner.SUMMARY).read_text())
+    assert summary["n_devices"] == 4
+
+
+def test_cpu_devices_after_jax_started_is_a_clear_error(tmp_path, capsys):
+    from jaxcave import _cli, runner
+
+    assert jax.device_count() == 1
+    rc = _cli.main(
+        ["run", str(runner.bundled_scenario_path()), "--out", str(tmp_path / "o"),
+         "--cpu-devices", "3"]
+    )  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "--cpu-devices 3" in err and "1 CPU device" in err
+    assert not (tmp_path / "o").exists()
