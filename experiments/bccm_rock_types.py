@@ -14,7 +14,6 @@ import csv
 import os
 import sys
 import time
-import warnings
 
 import jax
 
@@ -28,57 +27,31 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxcave.comminution as cm  # noqa: E402
-from jaxcave.calibration import ConvergenceWarning  # noqa: E402
 from jaxcave.data import load_bccm_ftest  # noqa: E402
 
-#: Start of the non-normalized fits: the normalized optimum with delta = START_T *
-#: max_delta(alpha1), a tiny interior value (delta = 0 is the normalized model): the
-#: starting SSE equals the normalized SSE to ~1e-7 relative (printed as "start-0").
-#: LM only accepts decreasing steps, so SSE1 <= SSE0 + (start-0) by construction.
-START_T = 1e-3
-#: LM steps: normalized fit from the Table 3 preset, a normalized continuation (so
-#: the 6 shared parameters have converged before delta is freed: what they still
-#: gain in the continuation, "creep", would otherwise be credited to delta), then the
-#: non-normalized fit. rtol/atol of fit_bccm are strict, so every fit stops here.
+#: LM steps of each normalized stage and of the non-normalized fit
+#: (jaxcave.comminution.compare_bccm_models: a normalized fit from the Table 3
+#: preset, a normalized continuation, then the non-normalized fit from that optimum
+#: with delta = START_T * max_delta(alpha1)). fit_bccm's tolerances are strict, so
+#: every fit stops at its budget.
 STEPS0, STEPS1 = 100, 100
-
-
-class FailedFit(RuntimeError):
-    pass
+START_T = 1e-3
 
 
 def _ftest_on_synthetic(truth, start, sizes, feed, pressures, sd, seed=7):
-    """Synthetic PSDs from ``truth`` + N(0, sd^2) noise; fit the normalized model
-    from ``start`` (then continue it), and the non-normalized one from the
-    normalized optimum with delta tiny; return a dict of MSEs, F, F_crit, p."""
+    """Synthetic PSDs from ``truth`` + N(0, sd^2) noise; both models fitted by
+    ``compare_bccm_models``; return a dict of MSEs, F, F_crit, p."""
     blank = jnp.zeros((pressures.shape[0], sizes.shape[0]))
     d0 = cm.BCCMTestData(sizes, feed.fractions, pressures, blank, jnp.asarray(0.1))
     clean = cm.bccm_predictions(truth, d0)
     noisy = clean + sd * jax.random.normal(jax.random.PRNGKey(seed), clean.shape)
     data = cm.BCCMTestData(sizes, feed.fractions, pressures, noisy, jnp.asarray(0.1))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        f00 = cm.fit_bccm(data, start, max_steps=STEPS0)
-        f0 = cm.fit_bccm(data, f00.model, max_steps=STEPS1)
-        b = f0.model.breakage
-        delta = START_T * cm.max_delta(b.alpha1, sizes)
-        start1 = cm.BCCM(
-            f0.model.selection,
-            cm.NonNormalizedBreakage(b.alpha1, b.alpha2, b.alpha3, delta),
-        )
-        mse_start = float(cm.mse_percent2(cm.bccm_residuals(start1, data)))
-        f1 = cm.fit_bccm(data, start1, normalized=False, max_steps=STEPS1)
-    mse0, mse1 = f0.mse_percent2, f1.mse_percent2
-    # nested fit from the nested optimum: LM is monotone, so this cannot fail
-    # unless the fit is broken; report it, never clamp it
-    if not mse1 <= mse_start:
-        raise FailedFit(f"non-normalized fit ended above its start: {mse1} > "
-                        f"{mse_start} (normalized {mse0})")  # fmt: skip
-    r = cm.f_test(mse0, mse1, data.n_data, 7)
-    b1 = f1.model.breakage
+    res = cm.compare_bccm_models(data, start, steps=(STEPS0, STEPS1), start_t=START_T)
+    b1 = res.non_normalized.model.breakage
     return dict(
-        mse0=mse0, mse1=mse1, f=r.f_value, fcrit=r.f_critical, p=r.p_value,
-        start_gap=mse_start - mse0, creep=f00.mse_percent2 - mse0,
+        mse0=res.normalized.mse_percent2, mse1=res.non_normalized.mse_percent2,
+        f=res.ftest.f_value, fcrit=res.ftest.f_critical, p=res.ftest.p_value,
+        start_gap=res.start_gap, creep=res.creep,
         t1=float(b1.delta / cm.max_delta(b1.alpha1, sizes)),
         delta1=float(b1.delta), n=data.n_data,
     )  # fmt: skip
@@ -145,7 +118,7 @@ def main():
                 r = _ftest_on_synthetic(
                     truth, cm.bccm_preset(rock), sizes, feed, pr, sd
                 )
-            except FailedFit as e:
+            except RuntimeError as e:  # compare_bccm_models: LM ended above start
                 print(f"{rock:4s} {tag:8s} FAILED FIT: {e}")
                 continue
             ftests[rock, truth_name] = r

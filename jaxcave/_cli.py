@@ -62,11 +62,105 @@ def _cmd_calibrate_stress(args) -> int:
 
 
 def _cmd_calibrate_bccm(args) -> int:
-    raise _Unavailable(
-        "calibrate bccm: not available yet: jaxcave.comminution offers fit_bccm "
-        "(Python API) but no calibration on bundled data (the bundled BCCM tables "
-        "hold fitted parameters, not the measured product size distributions)"
+    if args.data is None:
+        raise _Unavailable(
+            "calibrate bccm needs --data FILE (measured % passing per sieve of a feed "
+            "and of tests at constant pressure; format in docs/formats.md): the "
+            "bundled BCCM tables hold Paper 1's fitted parameters, not the measured "
+            "size distributions a fit needs"
+        )
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from . import comminution as cm
+
+    start = time.perf_counter()
+    tests = cm.read_bccm_tests_csv(args.data, tau_day=args.tau_day)
+    model0 = cm.bccm_preset(args.start, "normalized")
+    results = {}
+    for rock, t in tests.items():
+        d = t.data
+        print(
+            f"rock {rock!r}: {len(t.test_names)} tests at "
+            f"{', '.join(f'{float(p):g}' for p in d.pressures_MPa)} MPa, "
+            f"{d.sizes.shape[0]} sieves, tau = {float(d.tau_day):g} days; fitting "
+            f"from rock type {args.start} of Paper 1 Table 3"
+        )
+        results[rock] = cm.compare_bccm_models(
+            d, model0, steps=(args.steps, args.steps)
+        )
+    paths = cm.write_bccm_comparison(tests, results, args.out)
+    print(_bccm_table(results))
+    paths.append(_bccm_figure(tests, results, Path(args.out)))
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    print(f"ran in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _bccm_table(results) -> str:
+    head = (
+        f"{'rock':8s} {'model':15s} {'S1E':>9s} {'Z1':>8s} {'Z2':>8s} {'alpha1':>7s} "
+        f"{'alpha2':>7s} {'alpha3':>7s} {'delta':>8s} {'MSE %^2':>9s} {'conv':>5s}"
     )
+    lines = [head]
+    for rock, res in results.items():
+        for name, f in (("normalized", res.normalized),
+                        ("non-normalized", res.non_normalized)):  # fmt: skip
+            s, b = f.model.selection, f.model.breakage
+            lines.append(
+                f"{rock:8s} {name:15s} {float(s.S1E):9.4g} {float(s.Z1):8.4g} "
+                f"{float(s.Z2):8.4g} {float(b.alpha1):7.4g} {float(b.alpha2):7.4g} "
+                f"{float(b.alpha3):7.4g} {float(getattr(b, 'delta', 0.0)):8.3g} "
+                f"{f.mse_percent2:9.4g} {'yes' if f.fit.converged else 'no':>5s}"
+            )
+        ft = res.ftest
+        lines.append(
+            f"{'':8s} F test (Eq. 9): F = {ft.f_value:.3g}, F_0.95({ft.dof_num}, "
+            f"{ft.dof_den}) = {ft.f_critical:.3g}, p = {ft.p_value:.3g}: "
+            + (
+                "delta is significant"
+                if ft.reject_restricted
+                else "no significant delta (normalized model suffices)"
+            )
+        )
+    return "\n".join(lines)
+
+
+def _bccm_figure(tests, results, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .comminution import bccm_predictions, fractions_to_passing
+
+    fig, axes = plt.subplots(
+        1, len(results), figsize=(5.5 * len(results), 4.2), squeeze=False
+    )
+    for ax, (rock, res) in zip(axes[0], results.items(), strict=True):
+        t = tests[rock]
+        x = np.asarray(t.data.sizes)
+        ax.semilogx(x, t.feed_passing_pct, "k-", lw=1, label="feed")
+        pred0 = bccm_predictions(res.normalized.model, t.data)
+        pred1 = bccm_predictions(res.non_normalized.model, t.data)
+        for k, name in enumerate(t.test_names):
+            (line,) = ax.semilogx(x, t.passing_pct[k], "o", ms=4, label=name)
+            c = line.get_color()
+            ax.semilogx(x, 100 * np.asarray(fractions_to_passing(pred0[k])), "-", c=c)
+            ax.semilogx(x, 100 * np.asarray(fractions_to_passing(pred1[k])), "--", c=c)
+        ax.set_xlabel("sieve size (mm)")
+        ax.set_ylabel("passing (%)")
+        ax.set_title(
+            f"{rock}: measured (dots), normalized (solid), non-normalized (dashed)",
+            fontsize=8,
+        )
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "bccm_calibration.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _cmd_calibrate_travel(args) -> int:
@@ -74,12 +168,6 @@ def _cmd_calibrate_travel(args) -> int:
 
     jax.config.update("jax_enable_x64", True)
     from . import comminution as cm
-
-    if not all(hasattr(cm, f) for f in ("fit_r50", "travel_data")):
-        raise _Unavailable(
-            "calibrate travel: not available yet: jaxcave.comminution does not "
-            "export fit_r50 and travel_data"
-        )
     from .io import write_csv
 
     start = time.perf_counter()
@@ -367,9 +455,39 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate_stress)
     p = calsub.add_parser(
         "bccm",
-        help="fit the BCCM to confined-flow tests (not available yet)",
-        description="Fit the Block Caving Comminution Model (Paper 1). Not "
-        "available yet from the command line; exits with status 2.",
+        help="fit the normalized and non-normalized BCCM to confined-flow tests",
+        description="Fit the Block Caving Comminution Model (Paper 1 Eqs. 4-8) to a "
+        "user's confined-flow tests, both the normalized (delta = 0) and the "
+        "non-normalized model, and compare them with the F test (Eq. 9). Writes "
+        "bccm_calibration.csv, bccm_calibration_psd.csv and bccm_calibration.png. "
+        "The bundled data hold fitted parameters only, so --data is required.",
+    )
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="FILE",
+        help="CSV of %% passing per sieve: columns test (feed or a test label), "
+        "pressure_MPa, size_mm, passing_pct, optional rock and tau_day "
+        "(docs/formats.md)",
+    )
+    p.add_argument(
+        "--tau-day",
+        type=float,
+        default=None,
+        metavar="T",
+        help="residence time of the tests in days (instead of a tau_day column)",
+    )
+    p.add_argument(
+        "--start",
+        choices=("A", "B", "C", "D"),
+        default="A",
+        help="starting parameters: a rock type of Paper 1 Table 3 (default A)",
+    )
+    p.add_argument(
+        "--steps",
+        type=_nonneg_int(10),
+        default=100,
+        help="Levenberg-Marquardt steps per fitting stage (default 100)",
     )
     p.add_argument("--out", default="results", help="output folder")
     p.set_defaults(func=_cmd_calibrate_bccm)

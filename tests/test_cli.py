@@ -345,27 +345,22 @@ def test_bad_command_line_values_exit_2(capsys):
         assert "expected an integer" in capsys.readouterr().err
 
 
-def test_calibrate_bccm_says_not_available(capsys):
+def test_calibrate_bccm_without_data_says_why(capsys):
     assert _cli.main(["calibrate", "bccm"]) == 2
-    assert "not available yet" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "needs --data" in err and "fitted parameters" in err
 
 
-def test_calibrate_travel_runs_the_comminution_fit_when_exported(
-    tmp_path, monkeypatch, capsys
-):
-    from jaxcave import comminution
-    from jaxcave.comminution import _travel
-
-    if not hasattr(comminution, "fit_r50"):
-        assert _cli.main(["calibrate", "travel", "--out", str(tmp_path)]) == 2
-        assert "not available yet" in capsys.readouterr().err
-        monkeypatch.setattr(comminution, "fit_r50", _travel.fit_r50, raising=False)
-        monkeypatch.setattr(
-            comminution, "travel_data", _travel.travel_data, raising=False
-        )
+def test_calibrate_travel_fits_r50(tmp_path, capsys):
     assert _cli.main(["calibrate", "travel", "--out", str(tmp_path)]) == 0
     rows = _read(tmp_path / "travel_r50_calibration.csv")
-    assert float(rows[0]["alpha_mm_per_m"]) > 0
+    # the command writes the library's fit of the bundled tube tests (the fit
+    # itself is tested against scipy in test_comminution_travel.py)
+    from jaxcave import comminution as cm
+
+    model, _ = cm.fit_r50(cm.travel_data())
+    assert float(rows[0]["alpha_mm_per_m"]) == float(model.alpha)
+    assert float(rows[0]["beta"]) == float(model.beta)
     assert "alpha" in capsys.readouterr().out
 
 

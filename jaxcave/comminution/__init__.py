@@ -18,6 +18,13 @@ from ._fit import (
     implied_denominator_dof as implied_denominator_dof,
     mse_percent2 as mse_percent2,
 )
+from ._lab_tests import (
+    BCCMComparison as BCCMComparison,
+    BCCMLabTests as BCCMLabTests,
+    compare_bccm_models as compare_bccm_models,
+    read_bccm_tests_csv as read_bccm_tests_csv,
+    write_bccm_comparison as write_bccm_comparison,
+)
 from ._model import (
     BCCM as BCCM,
     check_residence_time as check_residence_time,

@@ -184,6 +184,12 @@ class BCCMFit:
     n_params: int
 
 
+def _theta_residuals(theta, args):
+    # module level (not a closure), so repeated fits reuse the compiled solver
+    data, solver = args
+    return bccm_residuals(_to_model(theta, data.sizes), data, solver)
+
+
 def fit_bccm(
     data: BCCMTestData,
     start: BCCM,
@@ -216,11 +222,14 @@ def fit_bccm(
         **extra,
     )  # fmt: skip
 
-    def residuals(theta, data):
-        return bccm_residuals(_to_model(theta, data.sizes), data, solver)
-
     fit = least_squares(
-        residuals, theta0, transforms, data, rtol=rtol, atol=atol, max_steps=max_steps
+        _theta_residuals,
+        theta0,
+        transforms,
+        (data, solver),
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
     )
     model = _to_model(fit.params, data.sizes)
     r = bccm_residuals(model, data, solver)
