@@ -171,7 +171,9 @@ def _cmd_calibrate_travel(args) -> int:
     from .io import write_csv
 
     start = time.perf_counter()
-    model, fit = cm.fit_r50(cm.travel_data())
+    model, fit = cm.fit_r50(
+        cm.travel_data(psd_path=args.data, materials_path=args.materials)
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = write_csv(
@@ -495,8 +497,22 @@ def _parser() -> argparse.ArgumentParser:
         "travel",
         help="fit R50 = alpha (sigma_v/UCS)^beta to the tube tests (Paper 2)",
         description="Fit the d50 reduction ratio R50 = alpha (sigma_v / UCS)^beta "
-        "to the bundled tube tests of Paper 2 (jaxcave.comminution.fit_r50); "
-        "writes travel_r50_calibration.csv.",
+        "to the tube tests of Paper 2 (bundled) or a user's tests in the same "
+        "set-up (jaxcave.comminution.fit_r50); writes travel_r50_calibration.csv.",
+    )
+    p.add_argument(
+        "--data",
+        default=None,
+        metavar="CSV",
+        help="d10/d50/d80 per material and travel distance, with the columns of "
+        "travel_distance_psd.csv (default: the bundled one)",
+    )
+    p.add_argument(
+        "--materials",
+        default=None,
+        metavar="CSV",
+        help="the materials' properties, with the columns of "
+        "travel_distance_materials.csv (default: the bundled one)",
     )
     p.add_argument("--out", default="results", help="output folder")
     p.set_defaults(func=_cmd_calibrate_travel)

@@ -4,6 +4,7 @@ independent simulator run), and the broken-scenario corpus (exit 2, one line, no
 complete-looking output)."""
 
 import csv
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -362,6 +363,37 @@ def test_calibrate_travel_fits_r50(tmp_path, capsys):
     assert float(rows[0]["alpha_mm_per_m"]) == float(model.alpha)
     assert float(rows[0]["beta"]) == float(model.beta)
     assert "alpha" in capsys.readouterr().out
+
+
+def test_calibrate_travel_on_a_users_files(tmp_path, capsys):
+    from jaxcave import comminution as cm, data
+
+    # the user's file: the bundled tests without clay
+    src = data.dataset_path("travel_distance_psd")
+    lines = src.read_text().splitlines(keepends=True)
+    user = tmp_path / "psd.csv"
+    user.write_text("".join(x for x in lines if not x.startswith("clay")))
+    out = tmp_path / "out"
+    assert (
+        _cli.main(["calibrate", "travel", "--data", str(user), "--out", str(out)]) == 0
+    )
+    rows = _read(out / "travel_r50_calibration.csv")
+    full = cm.travel_data()
+    keep = np.array([m != "clay" for m in full.material])
+    sub = type(full)(
+        tuple(m for m in full.material if m != "clay"),
+        *(np.asarray(getattr(full, f.name))[keep]
+          for f in dataclasses.fields(full)[1:]),
+    )  # fmt: skip
+    model, _ = cm.fit_r50(sub)
+    assert float(rows[0]["alpha_mm_per_m"]) == float(model.alpha)
+    # a material the materials table does not know: one line, exit 2
+    bad = tmp_path / "bad.csv"
+    bad.write_text(src.read_text().replace("clay,", "shale,"))
+    rc = _cli.main(["calibrate", "travel", "--data", str(bad), "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "'shale'" in err and "bad.csv" in err
 
 
 def test_datasets_lists_bundled_data(capsys):

@@ -105,7 +105,7 @@ class TravelData:
     d_measured_mm: np.ndarray  # (rows, 3)
 
 
-def travel_data(dtype=np.float64) -> TravelData:
+def travel_data(dtype=np.float64, *, psd_path=None, materials_path=None) -> TravelData:
     """The tube tests of Paper 2 (Table 2) as arrays, ready for :func:`fit_r50`.
 
     Rows of ``travel_distance_psd.csv`` with distance > 0, joined with the
@@ -114,17 +114,42 @@ def travel_data(dtype=np.float64) -> TravelData:
 
     Args:
         dtype: NumPy dtype of the arrays (float64 by default).
+        psd_path, materials_path: a user's files with the columns of the bundled
+            ``travel_distance_psd.csv`` and ``travel_distance_materials.csv``
+            (default: the bundled ones); tests in Paper 2's tube set-up
+            (:data:`TUBE_HYDRAULIC_RADIUS_M`, tubes up to
+            :data:`TUBE_MAX_LENGTH_M`).
 
     Returns:
         :class:`TravelData`: distances in m, ``sigma_v`` in Pa, UCS in MPa, the
-        distance-0 and measured (d10, d50, d80) in mm.
+        distance-0 and measured (d10, d50, d80) in mm. Raises
+        :class:`jaxcave.data.DataFormatError` (a ``ValueError``) for a material
+        without properties or without a distance-0 row, or no row beyond 0 m.
     """
-    from jaxcave.data import load_travel_distance_materials, load_travel_distance_psd
+    from jaxcave.data import (
+        DataFormatError,
+        load_travel_distance_materials,
+        load_travel_distance_psd,
+    )
 
-    mats = {m.material: m for m in load_travel_distance_materials()}
-    psd = load_travel_distance_psd()
+    mats = {m.material: m for m in load_travel_distance_materials(materials_path)}
+    psd = load_travel_distance_psd(psd_path)
+    where = "travel_distance_psd.csv" if psd_path is None else str(psd_path)
     init = {r.material: r for r in psd if r.travel_distance_m == 0}
     rows = [r for r in psd if r.travel_distance_m > 0]
+    for r in psd:
+        if r.material not in mats:
+            raise DataFormatError(
+                f"{where}: material {r.material!r} has no row in the materials "
+                f"table (materials: {', '.join(sorted(mats))})"
+            )
+        if r.material not in init:
+            raise DataFormatError(
+                f"{where}: material {r.material!r} has no travel_distance_m = 0 "
+                "row (the initial d10, d50, d80)"
+            )
+    if not rows:
+        raise DataFormatError(f"{where}: no test with travel_distance_m > 0")
     dist = np.array([r.travel_distance_m for r in rows], dtype)
     sig = np.array(
         [
