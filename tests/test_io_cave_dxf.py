@@ -326,3 +326,33 @@ def test_ngons_and_concave_quads(tmp_path):
         assert expected.any() and not expected.all()
         mesh = read_cave_dxf(_dxf_mesh(tmp_path / f"{name}.dxf", [polygon]), bm)
         np.testing.assert_array_equal(mesh, expected, err_msg=name)
+
+
+def test_block_references_are_expanded(tmp_path):
+    """A plane stored in a block, in the block's own coordinates, referenced by a
+    rotated, scaled, translated INSERT (itself inside another block): the mask
+    equals the analytic world-coordinate plane's."""
+    bm = _grid()
+    expected = _below_plane(bm, _plane)
+    world = _quads(_lattice(bm, _plane, 1.7, shift=(0.31, -0.17)))
+    ins, s = np.array([1010.0, 2005.0, 290.0]), 2.0
+    # INSERT maps local -> world as ins + s * Rz(90) @ local; invert it here
+    d = (world - ins) / s
+    local = np.stack([d[..., 1], -d[..., 0], d[..., 2]], axis=-1)
+    doc = ezdxf.new("R2000")
+    inner = doc.blocks.new("CAVE_PLANE")
+    for q in local:
+        inner.add_3dface([tuple(map(float, v)) for v in q])
+    outer = doc.blocks.new("CAVE_WRAP")
+    outer.add_blockref("CAVE_PLANE", (0.0, 0.0, 0.0))  # nested, identity
+    doc.modelspace().add_blockref(
+        "CAVE_WRAP",
+        tuple(map(float, ins)),
+        dxfattribs={"xscale": s, "yscale": s, "zscale": s, "rotation": 90.0,
+                    "layer": "CAVE"},
+    )  # fmt: skip
+    path = _save(doc, tmp_path / "blocks.dxf")
+    # rounding of the inverse transform moves vertices by ~1e-13 m: no centroid
+    # is that close to the plane (min gap asserted in _below_plane is 1e-6 m)
+    np.testing.assert_array_equal(read_cave_dxf(path, bm), expected)
+    np.testing.assert_array_equal(read_cave_dxf(path, bm, layers=["cave"]), expected)

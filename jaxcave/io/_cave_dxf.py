@@ -94,16 +94,15 @@ def read_cave_dxf(
             )
         wanted = {name.lower() for name in layers}
         entities = [e for e in entities if e.dxf.layer.lower() in wanted]
+    # block references (INSERT) are expanded into their transformed faces; the
+    # layer filter above applies to the reference, as CAD layers do
+    entities = _expand_inserts(entities)
     triangles, owners = _triangles(entities)
     if not owners:
         found = collections.Counter(_kind(e) for e in entities)
         listed = ", ".join(f"{n} {t}" for t, n in sorted(found.items())) or "none"
         where = f" on layer(s) {', '.join(layers)}" if layers is not None else ""
-        hint = (
-            " (block references are not expanded: explode them in CAD)"
-            if "INSERT" in found
-            else ""
-        )
+        hint = ""
         raise InputError(
             path,
             f"no face entities ({', '.join(FACE_TYPES)}) in modelspace{where}; "
@@ -135,6 +134,21 @@ def read_cave_dxf(
             f"block model {ext} m (a different coordinate system?)",
         )
     return mask
+
+
+_MAX_NESTING = 16
+
+
+def _expand_inserts(entities, depth: int = 0) -> list:
+    """Entities with every INSERT replaced by its block's entities, transformed
+    into world coordinates (ezdxf ``virtual_entities``), recursively."""
+    out = []
+    for e in entities:
+        if e.dxftype() != "INSERT":
+            out.append(e)
+        elif depth < _MAX_NESTING:
+            out.extend(_expand_inserts(list(e.virtual_entities()), depth + 1))
+    return out
 
 
 def _kind(entity) -> str:
