@@ -238,6 +238,7 @@ def _run_scenario(scenario, args) -> int:
         replicates=args.replicates,
         seed=args.seed,
         progress=False if args.no_progress else None,  # None: bar on terminals
+        workers=args.workers,
     )
     notes = json.loads((out / runner.SUMMARY).read_text())["notes"]
     for note in notes:
@@ -270,6 +271,7 @@ def _cmd_mine_scale(args) -> int:
         key=args.seed,
         out_dir=args.out,
         progress=True if args.scale >= 1 else None,
+        workers=args.workers,
     )
     print(f"wrote {args.out} in {summary['run_time_s']:.0f} s")
     return 0
@@ -318,6 +320,18 @@ def _nonneg_int(lo: int):
     return parse
 
 
+def _add_workers(p):
+    p.add_argument(
+        "--workers",
+        type=_nonneg_int(1),
+        default=None,
+        metavar="W",
+        help="coupled runs: replicates simulated at once in host threads (default: "
+        "the CPU cores; each holds its own state in memory). Results do not "
+        "depend on W",
+    )
+
+
 def _add_run_options(p, out_default=None):
     if out_default is None:
         p.add_argument("--out", required=True, help="output folder (created)")
@@ -351,6 +365,7 @@ def _add_run_options(p, out_default=None):
         "flow ensemble run on D cores (default: one device; GPUs are always all "
         "used). Integer results do not depend on D, floats only in the last bits",
     )
+    _add_workers(p)
 
 
 _OUTPUTS = (
@@ -392,7 +407,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "mine-scale",
-        help="the coupled El Salvador-like mine-scale ensemble (small cut: ~1 min)",
+        help="the coupled El Salvador-like mine-scale ensemble (small cut: 15-30 s)",
         description="Flow, stress during draw and fragmentation during flow, coupled, "
         "on a block model in the spirit of El Salvador Inca Central Este (thesis "
         "Paper 5; layout, column and schedule reconstructed). --scale 0.25 is the "
@@ -405,6 +420,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", type=float, default=0.25, help="grid scale (1: full)")
     p.add_argument("--replicates", type=int, default=3, help="ensemble size")
     p.add_argument("--seed", type=int, default=0, help="random seed")
+    _add_workers(p)
     p.set_defaults(func=_cmd_mine_scale)
 
     p = sub.add_parser(

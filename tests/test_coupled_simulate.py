@@ -158,3 +158,34 @@ def test_bad_driver_inputs():
         coupled.simulate_coupled(
             bm, dps, sched, p, key=key, probes=[coupled.LoadCellProbe("y", [(9, 0)])]
         )
+
+
+def test_concurrent_ensemble_equals_sequential_runs():
+    # replicates in host threads: each must be exactly its own sequential run
+    # (no shared state between concurrent replicates), in key order
+    bm, dps, sched = _setup()
+    params = flow.FlowParams(4.0, 0.0)
+    probes = (coupled.LoadCellProbe("dp", [(1, 2)], level=0),)
+    keys = jax.random.split(jax.random.key(3), 5)
+    kw = dict(stress=_coupling(), probes=probes)
+    ens = coupled.simulate_coupled_ensemble(
+        bm, dps, sched, params, keys=keys, workers=3, progress=False, **kw
+    )
+    assert len(ens) == 5
+    logs = set()
+    for k, got in zip(keys, ens, strict=True):
+        want = coupled.simulate_coupled(
+            bm, dps, sched, params, key=k, progress=False, **kw
+        )
+        _assert_tree_equal(
+            (got.state, got.history, got.probes),
+            (want.state, want.history, want.probes),
+        )
+        logs.add(np.asarray(got.state.log_marker).tobytes())
+    assert len(logs) == 5  # the replicates differ from each other
+    with pytest.raises(ValueError, match="workers"):
+        coupled.simulate_coupled_ensemble(bm, dps, sched, params, keys=keys, workers=0)
+    with pytest.raises(ValueError, match="stress_key"):
+        coupled.simulate_coupled_ensemble(
+            bm, dps, sched, params, keys=keys, stress_key=keys[0]
+        )

@@ -8,6 +8,7 @@ from ._calibrate import (
 )
 
 # --- fragmentation during flow (Engineer F) ---
+from ._ensemble import simulate_coupled_ensemble as simulate_coupled_ensemble
 from ._fragmentation import (
     AbstractFragmentation as AbstractFragmentation,
     BCCMReport as BCCMReport,

@@ -73,7 +73,8 @@ class RunResult:
             arrays ``(R, P, D)`` (``d10_m``, ``d50_m``, ``d80_m``, ``tonnes``,
             ``stress_time_MPa_day``, ``d50_cell_m``); else None.
         coupled_timings: coupled runs: wall seconds in flow, stress and
-            fragmentation summed over replicates; else None.
+            fragmentation summed over replicates (which run concurrently, so
+            the sum can exceed ``seconds``); else None.
         stress: coupled runs with stress, replicate 0: ``sigma_v0_Pa`` (the
             static field before the draw) and ``sigma_v_Pa`` (after the last
             period), (nx, ny, nz) with NaN where there is no parcel; and the
@@ -98,16 +99,19 @@ def simulate_scenario(
     replicates: int | None = None,
     seed: int | None = None,
     progress: bool | None = None,
+    workers: int | None = None,
 ) -> RunResult:
     """Simulate the scenario's schedule (``jaxcave.flow.simulate`` or, for several
     replicates, ``simulate_ensemble``; with a ``[coupling]`` table
-    ``jaxcave.coupled.simulate_coupled`` once per replicate, with the same keys).
+    ``jaxcave.coupled.simulate_coupled_ensemble``, with the same keys).
 
     Args:
         inputs: from :func:`build_inputs`.
         replicates: override the scenario's ``run.replicates`` (>= 1).
         seed: override the scenario's ``run.seed`` (>= 0).
         progress: tqdm bar over periods (default: on for terminals).
+        workers: coupled runs: replicates run at once in host threads (default:
+            the CPU cores); flow-only ensembles are sharded over devices instead.
     """
     sc = inputs.scenario
     R = sc.replicates if replicates is None else int(replicates)
@@ -120,7 +124,7 @@ def simulate_scenario(
     t0 = time.perf_counter()
     args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
     if inputs.coupling is not None:
-        return _simulate_coupled(inputs, args, R, seed, key, progress, t0)
+        return _simulate_coupled(inputs, args, R, seed, key, progress, t0, workers)
     if R == 1:
         st, h = flow.simulate(*args, key=key, progress=progress)
         st, h = jax.tree.map(lambda x: x[None], (st, h))
@@ -132,24 +136,26 @@ def simulate_scenario(
     return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
 
 
-def _simulate_coupled(inputs, args, R, seed, key, progress, t0) -> RunResult:
-    from ..coupled import simulate_coupled
+def _simulate_coupled(
+    inputs, args, R, seed, key, progress, t0, workers=None
+) -> RunResult:
+    from ..coupled import simulate_coupled_ensemble
 
     c = inputs.coupling
-    keys = [key] if R == 1 else list(jax.random.split(key, R))
+    keys = key[None] if R == 1 else jax.random.split(key, R)
     probes = () if c.stress is None else extraction_probes(inputs)
-    runs = [
-        simulate_coupled(
-            *args,
-            key=k,
-            stress=c.stress,
-            fragmentation=c.fragmentation,
-            period_days=c.period_days,
-            progress=progress,
-            probes=probes if r == 0 else (),
-        )
-        for r, k in enumerate(keys)
-    ]
+    # replicates run concurrently on the CPU cores (results identical to
+    # sequential runs: each depends on its key only)
+    runs = simulate_coupled_ensemble(
+        *args,
+        keys=keys,
+        stress=c.stress,
+        fragmentation=c.fragmentation,
+        period_days=c.period_days,
+        progress=progress,
+        probes=probes,
+        workers=workers,
+    )
     st, h = jax.tree.map(lambda *x: jnp.stack(x), *[(r.state, r.history) for r in runs])
     jax.block_until_ready(h)
     frag = None
@@ -464,6 +470,7 @@ def run(
     replicates: int | None = None,
     seed: int | None = None,
     progress: bool | None = None,
+    workers: int | None = None,
 ) -> Path:
     """Load, check, simulate and write a scenario: the ``jaxcave run`` command.
 
@@ -476,6 +483,6 @@ def run(
     _check_target(Path(out).resolve())
     t_read = time.perf_counter() - t0
     result = simulate_scenario(
-        inputs, replicates=replicates, seed=seed, progress=progress
+        inputs, replicates=replicates, seed=seed, progress=progress, workers=workers
     )
     return write_outputs(result, out, timings={"read_s": t_read})

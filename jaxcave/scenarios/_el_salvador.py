@@ -311,13 +311,14 @@ def run_mine_scale(
     compare_uncoupled: bool = True,
     progress: bool | None = False,
     verbose: bool = True,
+    workers: int | None = None,
 ) -> dict:
     """The El Salvador-like scenario with stress and fragmentation coupled, as an
     ensemble of ``replicates`` keys; writes tables and figures to ``out_dir``.
 
     Args:
-        scale: :func:`el_salvador_scenario` scale (0.25: the small cut, about a
-            minute on 2 cores with 3 replicates; 1: the full 145 x 205 x 400 grid).
+        scale: :func:`el_salvador_scenario` scale (0.25: the small cut, 15-30 s
+            on 2 cores with 3 replicates; 1: the full 145 x 205 x 400 grid).
         replicates: number of keys (``split(PRNGKey(key), replicates)``).
         key: integer seed or a ``jax.random`` key.
         out_dir: output folder (created).
@@ -326,6 +327,8 @@ def run_mine_scale(
             with and without coupling.
         progress: tqdm bars.
         verbose: print the summary table.
+        workers: replicates run at once in host threads (default: the CPU cores;
+            :func:`jaxcave.coupled.simulate_coupled_ensemble`).
 
     Returns:
         A dict with the summary numbers, the paths written and the run time.
@@ -346,11 +349,20 @@ def run_mine_scale(
             compare_uncoupled,
             progress,
             verbose,
+            workers,
         )
 
 
 def _run_mine_scale(
-    scale, replicates, key, out_dir, periods, compare_uncoupled, progress, verbose
+    scale,
+    replicates,
+    key,
+    out_dir,
+    periods,
+    compare_uncoupled,
+    progress,
+    verbose,
+    workers=None,
 ):
     import csv
     import pathlib
@@ -359,7 +371,7 @@ def _run_mine_scale(
     import jax
 
     from .. import flow
-    from ..coupled import simulate_coupled, vertical_stress
+    from ..coupled import simulate_coupled_ensemble, vertical_stress
 
     t_start = time.perf_counter()
     out = pathlib.Path(out_dir)
@@ -371,33 +383,24 @@ def _run_mine_scale(
     keys = jax.random.split(base, int(replicates))
     names = sc.drawpoints.names
     D, P = len(names), sc.schedule.shape[0]
-    runs, plain, timings = [], [], []
-    for r in range(replicates):
-        res = simulate_coupled(
-            sc.block_model,
-            sc.drawpoints,
-            sc.schedule,
-            sc.flow_params,
-            key=keys[r],
-            stress=stress,
-            fragmentation=frag,
-            probes=probes,
-            period_days=sc.period_days,
-            progress=progress,
-        )
-        runs.append(res)
-        timings.append(res.timings)
-        if compare_uncoupled:
-            plain.append(
-                simulate_coupled(
-                    sc.block_model,
-                    sc.drawpoints,
-                    sc.schedule,
-                    sc.flow_params,
-                    key=keys[r],
-                    progress=progress,
-                )
-            )
+    args = (sc.block_model, sc.drawpoints, sc.schedule, sc.flow_params)
+    # replicates run concurrently on the CPU cores; each depends on its key only
+    runs = simulate_coupled_ensemble(
+        *args,
+        keys=keys,
+        stress=stress,
+        fragmentation=frag,
+        probes=probes,
+        period_days=sc.period_days,
+        progress=progress,
+        workers=workers,
+    )
+    timings = [r.timings for r in runs]
+    plain = (
+        simulate_coupled_ensemble(*args, keys=keys, progress=progress, workers=workers)
+        if compare_uncoupled
+        else []
+    )
     # --- tables ---
     ton = np.stack([np.asarray(r.history.tonnes) for r in runs])  # (R, P, D)
     dil_t = np.stack(
@@ -581,7 +584,8 @@ def _print_summary(s, names, de, de_plain, cum_dil, rep):
     t = s["timings_s"]
     print(
         f"time in flow {t['flow']:.1f} s, stress {t['stress']:.1f} s, "
-        f"fragmentation {t['fragmentation']:.1f} s; ran {s['run_time_s']:.1f} s"
+        f"fragmentation {t['fragmentation']:.1f} s (summed over replicates, which "
+        f"run concurrently); ran {s['run_time_s']:.1f} s"
     )
 
 
