@@ -10,7 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from ..parallel._sharding import REPLICATE_AXIS, _global_batch, replicate_mesh
+from ..parallel._sharding import (
+    REPLICATE_AXIS,
+    _global_batch,
+    pad_batch,
+    replicate_mesh,
+)
 from ._kernel import PeriodRecord, run_period
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import resolve_backend
@@ -218,13 +223,9 @@ def _ensemble_step(backend, mesh, keys):
     n_dev = m.devices.size
     if n_dev == 1:
         return _run_period_vmap, keys, keys.shape[0]
-    R = keys.shape[0]
-    pad = (-R) % n_dev
-    if pad:
-        reps = -(-pad // R)
-        keys = jnp.concatenate([keys] * (reps + 1))[: R + pad]
+    keys, pad = pad_batch(keys, n_dev)
     step = _sharded_period(m)
-    return step, _global_batch(keys, step.sharding), R + pad
+    return step, _global_batch(keys, step.sharding), keys.shape[0]
 
 
 def simulate_scan(

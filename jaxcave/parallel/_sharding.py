@@ -50,6 +50,17 @@ def _global_batch(x, sharding: NamedSharding) -> jax.Array:
     return jax.make_array_from_callback(host.shape, sharding, lambda idx: host[idx])
 
 
+def pad_batch(keys: jax.Array, n_devices: int) -> tuple[jax.Array, int]:
+    """``keys`` padded to a multiple of ``n_devices`` by repeating its first
+    entries; returns the padded batch and the number of entries added."""
+    n = keys.shape[0]
+    pad = (-n) % n_devices
+    if pad:
+        reps = -(-pad // n)
+        keys = jnp.concatenate([keys] * (reps + 1))[: n + pad]
+    return keys, pad
+
+
 def sharded_vmap(
     fn: Callable,
     *,
@@ -81,11 +92,7 @@ def sharded_vmap(
             raise ValueError(
                 f"keys: expected at least one replicate, got shape {keys.shape}"
             )
-        n_dev = m.devices.size
-        pad = (-n) % n_dev
-        if pad:
-            reps = -(-pad // n)
-            keys = jnp.concatenate([keys] + [keys] * reps)[: n + pad]
+        keys, pad = pad_batch(keys, m.devices.size)
         batch = NamedSharding(m, PartitionSpec(REPLICATE_AXIS))
         keys = _global_batch(keys, batch)
         body = jax.vmap(fn, in_axes=(0,) + (None,) * len(args))
