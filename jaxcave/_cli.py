@@ -239,6 +239,8 @@ def _run_scenario(scenario, args) -> int:
         seed=args.seed,
         progress=False if args.no_progress else None,  # None: bar on terminals
         workers=args.workers,
+        checkpoint_every=args.checkpoint_every,
+        resume=args.resume,
     )
     notes = json.loads((out / runner.SUMMARY).read_text())["notes"]
     for note in notes:
@@ -366,6 +368,21 @@ def _add_run_options(p, out_default=None):
         "used). Integer results do not depend on D, floats only in the last bits",
     )
     _add_workers(p)
+    p.add_argument(
+        "--checkpoint-every",
+        type=_nonneg_int(1),
+        default=None,
+        metavar="K",
+        help="flow-only runs: save the states every K periods to the hidden "
+        "folder .DIR.checkpoint next to --out (removed when the run completes)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted run from its checkpoint (same scenario, "
+        "inputs, seed and replicates); the result is bit for bit the "
+        "uninterrupted run's",
+    )
 
 
 _OUTPUTS = (

@@ -115,6 +115,7 @@ def simulate_ensemble(
     params: FlowParams,
     *,
     keys: jax.Array,
+    states: FlowState | None = None,
     progress: bool | None = None,
     backend: str = "jax",
     mesh=None,
@@ -126,6 +127,9 @@ def simulate_ensemble(
         block_model, drawpoints, schedule, params: as :func:`simulate`.
         keys: ``(R,)`` keys, replicate ``r`` uses ``keys[r]`` exactly as
             ``simulate(..., key=keys[r])``.
+        states: resume from these batched states (leading axis R, e.g. the
+            states of an earlier call); the schedule is then the remaining
+            periods. Default: R fresh states.
         progress: tqdm bar over periods.
         backend: ``"jax"`` (default): the replicate axis is sharded over the
             devices of ``mesh`` (a 1-D mesh with axis ``"replicate"``, see
@@ -147,17 +151,27 @@ def simulate_ensemble(
     """
     sched = make_schedule(drawpoints, schedule)
     backend = resolve_backend(backend)
-    st0 = init_state(
-        block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
-    )
     R = keys.shape[0]
     if R < 1:
         raise ValueError(f"keys: expected at least one replicate, got {keys.shape}")
     step, keys, R_pad = _ensemble_step(backend, mesh, keys)
-    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (R_pad, *x.shape)), st0)
+    if states is None:
+        st0 = init_state(
+            block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
+        )
+        states = jax.tree.map(lambda x: jnp.broadcast_to(x, (R_pad, *x.shape)), st0)
+    else:
+        lead = {x.shape[0] for x in jax.tree.leaves(states)}
+        if lead != {R}:
+            raise ValueError(
+                f"states: expected a leading replicate axis of {R} (one per key), "
+                f"got {sorted(lead)}"
+            )
+        if R_pad != R:  # padded like the keys: repeating the first replicates
+            states = jax.tree.map(lambda x: pad_batch(x, R_pad)[0], states)
     if step is not _run_period_vmap:
         states = jax.tree.map(lambda x: _global_batch(x, step.sharding), states)
-    dt = st0.parcel_density.dtype
+    dt = states.parcel_density.dtype
     records = []
     for p in tqdm(
         range(sched.shape[0]),

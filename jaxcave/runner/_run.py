@@ -27,6 +27,7 @@ import numpy as np
 
 from .. import flow
 from ..io import write_csv, write_netcdf, write_vti
+from ._checkpoint import Checkpoint
 from ._inputs import FlowInputs, build_inputs
 from ._report import ensemble_report_columns, report_columns
 from ._scenario import Scenario, ScenarioError, load_scenario
@@ -100,6 +101,8 @@ def simulate_scenario(
     seed: int | None = None,
     progress: bool | None = None,
     workers: int | None = None,
+    checkpoint: Checkpoint | None = None,
+    resume: bool = False,
 ) -> RunResult:
     """Simulate the scenario's schedule (``jaxcave.flow.simulate`` or, for several
     replicates, ``simulate_ensemble``; with a ``[coupling]`` table
@@ -112,6 +115,10 @@ def simulate_scenario(
         progress: tqdm bar over periods (default: on for terminals).
         workers: coupled runs: replicates run at once in host threads (default:
             the CPU cores); flow-only ensembles are sharded over devices instead.
+        checkpoint: flow-only runs: simulate ``checkpoint.every`` periods at a
+            time and save the states after each chunk (:mod:`._checkpoint`).
+        resume: continue from ``checkpoint``'s saved states (bit for bit the
+            uninterrupted run).
     """
     sc = inputs.scenario
     R = sc.replicates if replicates is None else int(replicates)
@@ -124,7 +131,20 @@ def simulate_scenario(
     t0 = time.perf_counter()
     args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
     if inputs.coupling is not None:
+        if checkpoint is not None or resume:
+            raise ScenarioError(
+                sc.path,
+                "checkpoints are for flow-only scenarios: a coupled run's "
+                "fragmentation state and stress readings are not saved",
+                field="coupling",
+            )
         return _simulate_coupled(inputs, args, R, seed, key, progress, t0, workers)
+    if resume and checkpoint is None:
+        raise ValueError("resume: needs a checkpoint")
+    if checkpoint is not None:
+        st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume)
+        jax.block_until_ready(h)
+        return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
     if R == 1:
         st, h = flow.simulate(*args, key=key, progress=progress)
         st, h = jax.tree.map(lambda x: x[None], (st, h))
@@ -134,6 +154,54 @@ def simulate_scenario(
         )
     jax.block_until_ready(h)
     return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
+
+
+def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
+    """The flow-only run, ``ckpt.every`` periods at a time, saved after each."""
+    bm, dps, sched, params = args
+    P = sched.shape[0]
+    keys = key[None] if R == 1 else jax.random.split(key, R)
+    st0 = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (R, *x.shape)), st0)
+    dt = st0.parcel_density.dtype
+    _, rec = eqx.filter_eval_shape(
+        flow.run_period, st0, jnp.asarray(sched[0], dt), params, key=keys[0]
+    )
+
+    def expected(done):
+        hist = jax.tree.map(lambda s: np.zeros((R, done, *s.shape), s.dtype), rec)
+        return states, hist
+
+    done, history = 0, expected(0)[1]
+    if resume:
+        if not ckpt.exists():
+            raise ScenarioError(
+                ckpt.dir, "--resume: no checkpoint of this output folder to resume"
+            )
+        (states, history), done = ckpt.load(expected(0), expected)
+        states = jax.tree.map(jnp.asarray, states)
+    while done < P:
+        stop = min(P, done + ckpt.every)
+        part = sched[done:stop]
+        if R == 1:
+            one = jax.tree.map(lambda x: x[0], states)
+            st, h = flow.simulate(
+                bm, dps, part, params, key=key, state=one, progress=progress
+            )
+            st, h = jax.tree.map(lambda x: x[None], (st, h))
+        else:
+            st, h = flow.simulate_ensemble(
+                bm, dps, part, params, keys=keys, states=states, progress=progress
+            )
+        states = st
+        history = jax.tree.map(
+            lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)], axis=1),
+            history,
+            h,
+        )
+        done = stop
+        ckpt.save((states, history), done)
+    return states, jax.tree.map(jnp.asarray, history)
 
 
 def _simulate_coupled(
@@ -471,18 +539,43 @@ def run(
     seed: int | None = None,
     progress: bool | None = None,
     workers: int | None = None,
+    checkpoint_every: int | None = None,
+    resume: bool = False,
 ) -> Path:
     """Load, check, simulate and write a scenario: the ``jaxcave run`` command.
 
     Every input is read and checked (and the output folder vetted) before the
-    simulation starts. Returns the output folder.
+    simulation starts. With ``checkpoint_every`` (periods), a flow-only run saves
+    its states to ``.OUT.checkpoint/`` after every chunk; ``resume`` continues
+    from there (bit for bit the uninterrupted run). The checkpoint is removed once
+    the outputs are complete. Returns the output folder.
     """
     t0 = time.perf_counter()
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     inputs = build_inputs(sc)
     _check_target(Path(out).resolve())
     t_read = time.perf_counter() - t0
+    ckpt = None
+    if checkpoint_every is not None or resume:
+        R = sc.replicates if replicates is None else int(replicates)
+        identity = {
+            "inputs": {r: _sha256(p) for r, p in sc.input_files().items()},
+            "seed": sc.seed if seed is None else int(seed),
+            "replicates": R,
+            "periods": len(inputs.periods),
+        }
+        every = len(inputs.periods) if checkpoint_every is None else checkpoint_every
+        ckpt = Checkpoint(out, every, identity)
     result = simulate_scenario(
-        inputs, replicates=replicates, seed=seed, progress=progress, workers=workers
+        inputs,
+        replicates=replicates,
+        seed=seed,
+        progress=progress,
+        workers=workers,
+        checkpoint=ckpt,
+        resume=resume,
     )
-    return write_outputs(result, out, timings={"read_s": t_read})
+    path = write_outputs(result, out, timings={"read_s": t_read})
+    if ckpt is not None:
+        ckpt.remove()  # the outputs are complete
+    return path

@@ -1,0 +1,92 @@
+"""Checkpointed runs: an interrupted run resumed from its checkpoint writes exactly
+the report of the uninterrupted run; a checkpoint of another run is refused."""
+
+import json
+import shutil
+
+import pytest
+
+from jaxcave import _cli, flow, runner
+from jaxcave.runner._checkpoint import checkpoint_dir
+
+
+@pytest.fixture
+def scenario(tmp_path):
+    sc = tmp_path / "sc"
+    shutil.copytree(runner.bundled_scenario_path().parent, sc)
+    toml = sc / "demo.toml"
+    toml.write_text(
+        toml.read_text()
+        .replace("figures = true", "figures = false")
+        .replace("fields = true", "fields = false")
+    )
+    return toml
+
+
+def _reports(out):
+    return {p.name: p.read_text() for p in out.iterdir() if p.name.endswith(".csv")}
+
+
+@pytest.mark.parametrize("replicates", [1, 3])
+def test_interrupted_run_resumes_bit_for_bit(
+    scenario, tmp_path, monkeypatch, replicates
+):
+    base = ["run", str(scenario), "--replicates", str(replicates), "--no-progress"]
+    whole = tmp_path / "whole"
+    assert _cli.main([*base, "--out", str(whole)]) == 0
+
+    # interrupt the chunked run in its second chunk (periods 2-3 of 6)
+    out = tmp_path / "out"
+    name = "simulate" if replicates == 1 else "simulate_ensemble"
+    real = getattr(flow, name)
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(flow, name, flaky)
+    rc = _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"])
+    assert rc == 130 and not out.exists()
+    ck = checkpoint_dir(out)
+    meta = json.loads((ck / "meta.json").read_text())
+    assert meta["periods_done"] == 2 and meta["replicates"] == replicates
+    monkeypatch.setattr(flow, name, real)
+
+    # another seed may not resume this checkpoint
+    rc = _cli.main([*base, "--out", str(out), "--resume", "--seed", "5",
+                    "--checkpoint-every", "2"])  # fmt: skip
+    assert rc == 2 and not out.exists()
+
+    calls.clear()
+    monkeypatch.setattr(flow, name, _counting(real, calls))
+    rc = _cli.main([*base, "--out", str(out), "--resume", "--checkpoint-every", "2"])
+    assert rc == 0
+    assert len(calls) == 2  # periods 2-3 and 4-5 only: 0-1 came from the checkpoint
+    assert _reports(out) == _reports(whole)  # byte for byte
+    assert not ck.exists()  # removed once the outputs are complete
+
+
+def _counting(fn, calls):
+    def wrapped(*a, **k):
+        calls.append(1)
+        return fn(*a, **k)
+
+    return wrapped
+
+
+def test_resume_without_checkpoint_and_coupled_runs_are_refused(
+    scenario, tmp_path, capsys
+):
+    out = tmp_path / "out"
+    assert _cli.main(["run", str(scenario), "--out", str(out), "--resume"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    coupled = runner.bundled_scenario_path().parent / "demo_coupled.toml"
+    rc = _cli.main(["run", str(coupled), "--out", str(out), "--checkpoint-every", "2"])
+    assert rc == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    # the coupling note, then the one-line error
+    assert "flow-only" in lines[-1] and "flow-only" not in "".join(lines[:-1])
+    assert not out.exists()
