@@ -394,6 +394,18 @@ _OUTPUTS = (
 )
 
 
+def _version_line() -> str:
+    from importlib import metadata
+
+    def v(pkg):
+        try:
+            return metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return f"jaxcave {v('jaxcave')} (jax {v('jax')}, jaxlib {v('jaxlib')})"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxcave",
@@ -401,6 +413,7 @@ def _parser() -> argparse.ArgumentParser:
         "Start with 'jaxcave demo', then 'jaxcave init my_scenario' to get a "
         "scenario file to edit.",
     )
+    parser.add_argument("--version", action="version", version=_version_line())
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser(

@@ -396,6 +396,16 @@ def test_calibrate_travel_on_a_users_files(tmp_path, capsys):
     assert "\n" not in err and "'shale'" in err and "bad.csv" in err
 
 
+def test_version(capsys):
+    from importlib import metadata
+
+    with pytest.raises(SystemExit) as e:
+        _cli.main(["--version"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"jaxcave {metadata.version('jaxcave')} (jax ")
+
+
 def test_datasets_lists_bundled_data(capsys):
     assert _cli.main(["datasets"]) == 0
     assert "stress_static_physical_models" in capsys.readouterr().out
