@@ -90,6 +90,19 @@ SCRIPT = textwrap.dedent(
             # floats: the same sums, possibly vectorised differently per device
             np.testing.assert_allclose(x, y, rtol=4 * np.finfo(x.dtype).eps, atol=0)
     assert len(ref[0].grid.sharding.device_set) == 1
+    # resuming from states (e.g. a checkpoint) on 4 devices: the same run
+    P = inp.schedule.shape[0]
+    cap = flow.log_capacity_for(inp.block_model, inp.schedule)  # the whole run's
+    st0 = flow.init_state(inp.block_model, inp.drawpoints, log_capacity=cap)
+    st0 = jax.tree.map(lambda x: np.broadcast_to(x, (6, *x.shape)), st0)
+    half, h1 = flow.simulate_ensemble(*args[:2], inp.schedule[: P // 2], args[3],
+                                      keys=keys, states=st0, progress=False)
+    st2, h2 = flow.simulate_ensemble(*args[:2], inp.schedule[P // 2 :], args[3],
+                                     keys=keys, states=jax.device_get(half),
+                                     progress=False)
+    assert np.array_equal(np.asarray(st2.log_marker), np.asarray(out[0].log_marker))
+    assert np.array_equal(np.concatenate([np.asarray(h1.cells), np.asarray(h2.cells)],
+                                         axis=1), np.asarray(out[1].cells))
     # the runner, --replicates 6, on the 4 devices: report compared by the parent
     rc = _cli.main(["run", sys.argv[1], "--out", sys.argv[2], "--replicates", "6",
                     "--no-progress", "--cpu-devices", "4"])
