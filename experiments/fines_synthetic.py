@@ -2,15 +2,16 @@
 
 python experiments/fines_synthetic.py          # reduced: 2 replicates, 1200 cells
 python experiments/fines_synthetic.py --full   # 5 replicates (thesis), 3000 cells
+python experiments/fines_synthetic.py --spacing-sweep  # MZ width vs drawpoint spacing
 
 Set-up from the table: coarse layer (d50 1 m) under fines (d50 per test), column
 200 m, 2 m cells, 2700 kg/m3, n = 4, m = 1 (tests 1-2: m = 0, homogeneous).
 Reconstructed (not in the source): the plan size of the test model (Figure 2A is not
 transcribed; we use 160 m x 160 m, wide enough that the movement zone never reaches
 the walls - checked and reported), the drawpoint cells (one at the centre, or two
-cells 4 m apart in the same drawbell) and the tonnage drawn (Figure 4's axis is not
-transcribed). Writes results/fines_synthetic.csv (test, replicate, mass_drawn,
-fines_drawn; tonnes, cumulative, one row per period).
+cells 4 m apart in the same drawbell; see --spacing-sweep) and the tonnage drawn
+(Figure 4's axis is not transcribed). Writes results/fines_synthetic.csv (test,
+replicate, mass_drawn, fines_drawn; tonnes, cumulative, one row per period).
 
 Movement-zone width: Paper 5 section 2.2.1 reports the MZ width growing from 34 m
 (one drawpoint) to 46 m (two drawpoints of the same drawbell) without stating at
@@ -20,6 +21,15 @@ set by the top of the column, where the zone is widest), so we report the width 
 the isolated movement zone (extent along x of every parcel ever displaced, at its
 original level) at stated heights above the drawpoint level, after the whole
 stated draw, for tests 1 and 2 (m = 0), beside the thesis's two numbers.
+
+--spacing-sweep (tests 1-2 only; reduced sizes, or full with --full): the 4 m
+spacing is a reconstruction (the text gives no drawpoint spacing for the test
+model), so the two-drawpoint case is rerun with the drawpoints 4, 8, 12, 16 and
+20 m apart along x (same total tonnage, split equally; same keys for every
+spacing) and the widths are printed beside the one-drawpoint width, the thesis's
+34 -> 46 m and the thesis's Eq. 2.4, D_I = D_ps + D_IMZ (literature review,
+section 2.2.1 "Interactive draw", after its ref. [85]) evaluated with our
+one-drawpoint width as D_IMZ. Writes results/fines_spacing_sweep.csv.
 """
 
 from __future__ import annotations
@@ -72,7 +82,7 @@ def _tests():
     return out
 
 
-def _model(t):
+def _model(t, spacing_cells=2):
     mat = np.zeros((NXY, NXY, NZ), np.int32)
     d50 = np.ones(mat.shape)
     if t["d50_fine"] is not None:
@@ -81,19 +91,190 @@ def _model(t):
         d50[:, :, k:] = t["d50_fine"]
     bm = flow.BlockModel(mat, DENS, d50, cell_size=CELL, n_materials=2)
     c = NXY // 2
-    cells = [(c, c, 0)] if t["dps"] == 1 else [(c - 1, c, 0), (c + 1, c, 0)]
+    lo = c - spacing_cells // 2  # spacing 2 cells: (c - 1, c + 1), the default
+    cells = [(c, c, 0)] if t["dps"] == 1 else [(lo, c, 0), (lo + spacing_cells, c, 0)]
     dps = flow.Drawpoints([f"DP{i + 1}" for i in range(len(cells))], cells)
     return bm, dps
+
+
+def _zone_widths(states, reps):
+    """Per replicate: MZ width along x (m) at each of WIDTH_HEIGHTS_M, the widest
+    level's width and the MZ height; and whether any zone touched a model wall."""
+    widths, walls = [], False
+    for r in range(reps):
+        s = jax.tree.map(lambda x, r=r: x[r], states)
+        mz = np.asarray(flow.movement_zone(s))
+        walls |= bool(mz[[0, -1]].any() or mz[:, [0, -1]].any())
+        widths.append(
+            [
+                flow.zone_width(mz, CELL, axis=0, level=int(hm / CELL) - 1)
+                for hm in WIDTH_HEIGHTS_M
+            ]
+            + [flow.zone_width(mz, CELL, axis=0), flow.zone_height(mz, CELL)]
+        )
+    return widths, walls
+
+
+def _level_widths(states, reps):
+    """Mean over replicates of the MZ width along x (m) at every level."""
+    out = []
+    for r in range(reps):
+        mz = np.asarray(flow.movement_zone(jax.tree.map(lambda x, r=r: x[r], states)))
+        out.append(
+            [flow.zone_width(mz, CELL, axis=0, level=k) for k in range(mz.shape[2])]
+        )
+    return np.mean(out, axis=0)
 
 
 def _decreasing(vals):
     return all(a >= b for a, b in zip(vals[:-1], vals[1:], strict=True))
 
 
+SPACINGS_CELLS = (2, 4, 6, 8, 10)  # 4-20 m; 2 cells = the default reconstruction
+THESIS_1DP, THESIS_2DP = 34.0, 46.0  # Paper 5 section 2.2.1, height not stated
+
+
+def _ensemble(t, spacing_cells, reps, cells, periods, split=False):
+    """Final states of tests 1/2 with the two drawpoints ``spacing_cells`` apart,
+    both drawing equally, ``cells`` cells in total. With ``split`` also the states
+    after the first half of the periods (resumed: bit-identical to one run)."""
+    bm, dps = _model(t, spacing_cells)
+    D = len(dps)
+    t_cell = DENS * CELL**3 / 1000.0
+    sched = np.full((periods, D), cells / periods / D * t_cell)
+    p = flow.FlowParams(4.0, t["m"])
+    # Same keys for every spacing (common random numbers), so the 4 m row is the
+    # default mode's test 2 and differences between spacings are not key noise.
+    keys = jax.random.split(jax.random.key(t["test"]), reps)
+    half = None
+    if split:
+        half, _ = flow.simulate_ensemble(
+            bm,
+            dps,
+            sched[: periods // 2],
+            p,
+            keys=keys,
+            progress=False,
+            backend="auto",
+        )
+        sched = sched[periods // 2 :]
+    states, _ = flow.simulate_ensemble(
+        bm, dps, sched, p, keys=keys, states=half, progress=False, backend="auto"
+    )
+    return states, half
+
+
+def spacing_sweep(full):
+    """MZ width of test 1 (one drawpoint) and test 2 (two drawpoints) for drawpoint
+    spacings of SPACINGS_CELLS, beside Paper 5's 34 -> 46 m and Eq. 2.4."""
+    reps, cells, periods = (5, 3000, 30) if full else (2, 1200, 12)
+    t0 = time.time()
+    tests = {t["test"]: t for t in _tests()}
+    one, half = _ensemble(tests[1], 0, reps, cells, periods, split=True)
+    w1, walls = _zone_widths(one, reps)
+    w1h, _ = _zone_widths(half, reps)
+    lv1 = _level_widths(one, reps)
+    w2 = {}
+    lv2 = {}
+    for sc in SPACINGS_CELLS:
+        st, _ = _ensemble(tests[2], sc, reps, cells, periods)
+        w2[sc], wl = _zone_widths(st, reps)
+        lv2[sc] = _level_widths(st, reps)
+        walls |= wl
+    out = ROOT / "results"
+    out.mkdir(exist_ok=True)
+    labels = [f"{hm} m" for hm in WIDTH_HEIGHTS_M] + ["widest", "MZ height"]
+    with open(out / "fines_spacing_sweep.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["case", "spacing_m", "replicate", "measure", "value_m"])
+        for case, sp, ws in [("1dp", "", w1), ("1dp_half_tonnage", "", w1h)] + [
+            ("2dp", sc * CELL, w2[sc]) for sc in SPACINGS_CELLS
+        ]:
+            for r, row in enumerate(ws):
+                w.writerows(
+                    (case, sp, r, lab, v) for lab, v in zip(labels, row, strict=True)
+                )
+    m1, m1h = np.mean(w1, axis=0), np.mean(w1h, axis=0)
+    m2 = {sc: np.mean(w2[sc], axis=0) for sc in SPACINGS_CELLS}
+    # Standard error of the mean difference (independent keys for tests 1 and 2).
+    v1 = np.var(w1, axis=0, ddof=1) / reps
+    se = {sc: np.sqrt(v1 + np.var(w2[sc], axis=0, ddof=1) / reps) for sc in m2}
+    mode = "full" if full else "reduced (add --full for 5 replicates, 3000 cells)"
+    sp_m = [sc * CELL for sc in SPACINGS_CELLS]
+    print(
+        f"MZ width vs drawpoint spacing D_ps, tests 1-2 (m = 0), {mode}: {reps} "
+        f"replicates, {cells} cells in total ({periods} periods), split equally "
+        f"between the two drawpoints; width along x (the line of the drawpoints) "
+        f"of the isolated MZ, mean over replicates, m; zone reached the model walls: "
+        f"{walls}"
+    )
+    head = "".join(f"{f'{s:.0f} m':>14}" for s in sp_m)
+    print(f"\n{'':<10}{'1 DP':>6} | 2 DP at D_ps = (2 DP - 1 DP +- its std. error)")
+    print(f"{'height':<10}{'':>6} |{head}")
+    for i, lab in enumerate(labels):
+        cols = "".join(
+            f"{m2[sc][i]:>5.0f} ({m2[sc][i] - m1[i]:+3.0f}+-{se[sc][i]:<2.0f})"
+            for sc in SPACINGS_CELLS
+        )
+        print(f"{lab:<10}{m1[i]:>6.0f} |{cols}")
+    print(
+        f"{'thesis':<10}{THESIS_1DP:>6.0f} | 2 DP {THESIS_2DP:.0f} "
+        f"({THESIS_2DP - THESIS_1DP:+.0f}); height, tonnage and D_ps not stated"
+    )
+    nh = len(WIDTH_HEIGHTS_M)
+    print(
+        "\nEq. 2.4 (thesis literature review, after [85]): D_I = D_ps + D_IMZ, the "
+        "diameter of interaction of the two drawpoints of a drawbell. Evaluated with "
+        "our one-drawpoint width as D_IMZ: (a) after the same total draw; (b) after "
+        "half of it (each drawpoint's share); measured 2 DP width beside it."
+    )
+    print(f"{'height':<10}{'D_IMZ a':>8}{'D_IMZ b':>8} | D_I a / D_I b / measured")
+    print(f"{'':<26} |" + "".join(f"{f'{s:.0f} m':>14}" for s in sp_m))
+    for i in range(nh):
+        cols = "".join(
+            f"{m1[i] + s:>5.0f}/{m1h[i] + s:>3.0f}/{m2[sc][i]:>3.0f} "
+            for s, sc in zip(sp_m, SPACINGS_CELLS, strict=True)
+        )
+        print(f"{labels[i]:<10}{m1[i]:>8.0f}{m1h[i]:>8.0f} |{cols}")
+    hits = [
+        f"{sc * CELL:.0f} m at {labels[i]} ({m2[sc][i] - m1[i]:+.0f})"
+        for i in range(nh + 1)
+        for sc in SPACINGS_CELLS
+        if abs(m2[sc][i] - m1[i] - (THESIS_2DP - THESIS_1DP)) <= CELL
+    ]
+    print(
+        "\nspacings whose 2 DP - 1 DP is within one cell (2 m) of the thesis's +12 m: "
+        + (", ".join(hits) if hits else "none")
+    )
+    print(
+        f"Eq. 2.4 applied to the thesis's own numbers (D_IMZ = {THESIS_1DP:.0f}, "
+        f"D_I = {THESIS_2DP:.0f}) would imply D_ps = {THESIS_2DP - THESIS_1DP:.0f} m; "
+        "the text gives no drawpoint spacing for the test model."
+    )
+    k34 = np.nonzero(lv1 >= THESIS_1DP)[0]
+    if k34.size:
+        k = int(k34[0])
+        print(
+            f"lowest level where our 1 DP width reaches {THESIS_1DP:.0f} m: top at "
+            f"{(k + 1) * CELL:.0f} m (width {lv1[k]:.0f} m); 2 DP width there, D_ps = "
+            + ", ".join(f"{sc * CELL:.0f} m: {lv2[sc][k]:.0f}" for sc in SPACINGS_CELLS)
+            + f" (thesis {THESIS_2DP:.0f}). Choosing height and spacing to match "
+            "is a fit, not a prediction."
+        )
+    print(f"ran {time.time() - t0:.0f} s; wrote results/fines_spacing_sweep.csv")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument(
+        "--spacing-sweep",
+        action="store_true",
+        help="tests 1-2 only: MZ width vs drawpoint spacing 4-20 m",
+    )
     args = ap.parse_args()
+    if args.spacing_sweep:
+        return spacing_sweep(args.full)
     reps, cells, periods = (5, 3000, 30) if args.full else (2, 1200, 12)
     t0 = time.time()
     t_cell = DENS * CELL**3 / 1000.0
@@ -109,18 +290,8 @@ def main():
         )
         mass = np.cumsum(np.asarray(h.tonnes).sum(-1), axis=1)  # (R, P)
         fines = np.cumsum(np.asarray(h.tonnes_by_material)[..., 1].sum(-1), axis=1)
-        widths, walls = [], False
+        widths, walls = _zone_widths(states, reps)
         for r in range(reps):
-            s = jax.tree.map(lambda x, r=r: x[r], states)
-            mz = np.asarray(flow.movement_zone(s))
-            walls |= bool(mz[[0, -1]].any() or mz[:, [0, -1]].any())
-            widths.append(
-                [
-                    flow.zone_width(mz, CELL, axis=0, level=int(hm / CELL) - 1)
-                    for hm in WIDTH_HEIGHTS_M
-                ]
-                + [flow.zone_width(mz, CELL, axis=0), flow.zone_height(mz, CELL)]
-            )
             for q in range(periods):
                 rows.append((t["test"], r, float(mass[r, q]), float(fines[r, q])))
         summary[t["test"]] = dict(
