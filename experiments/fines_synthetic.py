@@ -43,11 +43,7 @@ import jax
 import numpy as np
 
 from jaxcave import flow
-
-try:
-    from jaxcave.data import load_fines_synthetic_tests
-except ImportError:  # before the lead's loader exists
-    load_fines_synthetic_tests = None
+from jaxcave.data import load_fines_synthetic_tests
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CELL, NXY, NZ, DENS = 2.0, 80, 100, 2700.0
@@ -55,31 +51,16 @@ WIDTH_HEIGHTS_M = (20, 40, 60, 100, 150)
 
 
 def _tests():
-    if load_fines_synthetic_tests is not None:
-        return [
-            dict(
-                test=int(t.test),
-                dps=int(t.active_drawpoints),
-                coarse_top=float(t.coarse_top_m),
-                d50_fine=None if t.d50_fine_m is None else float(t.d50_fine_m),
-                m=float(t.m),
-            )
-            for t in load_fines_synthetic_tests()
-        ]
-    path = ROOT / "jaxcave/data/fines_migration_synthetic_tests.csv"
-    lines = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
-    out = []
-    for r in csv.DictReader(lines):
-        out.append(
-            dict(
-                test=int(r["test"]),
-                dps=int(r["active_drawpoints"]),
-                coarse_top=float(r["coarse_top_m"]),
-                d50_fine=float(r["d50_fine_m"]) if r["d50_fine_m"] else None,
-                m=float(r["m"]),
-            )
+    return [
+        dict(
+            test=int(t.test),
+            dps=int(t.active_drawpoints),
+            coarse_top=float(t.coarse_top_m),
+            d50_fine=None if t.d50_fine_m is None else float(t.d50_fine_m),
+            m=float(t.m),
         )
-    return out
+        for t in load_fines_synthetic_tests()
+    ]
 
 
 def _model(t, spacing_cells=2):

@@ -237,22 +237,18 @@ def test_cave_dxf_keys(tmp_path, monkeypatch):
         mask[:, :, :5] = True
         return mask
 
-    monkeypatch.setattr(io, "read_cave_dxf", fake, raising=False)
+    monkeypatch.setattr(io, "read_cave_dxf", fake)
     inputs = runner.build_inputs(sc)
     assert calls == [(sc.cave_dxf, ["CAVE_BACK"])]
     assert np.asarray(inputs.block_model.cave)[:, :, :5].all()
     assert not np.asarray(inputs.block_model.cave)[:, :, 5:].any()
-    monkeypatch.delattr(io, "read_cave_dxf")
-    with pytest.raises(ValueError, match="no DXF reader"):
-        runner.build_inputs(sc)
 
 
 def test_cave_dxf_with_the_io_reader(tmp_path):
-    """With jaxcave.io.read_cave_dxf present: a flat cave back in a DXF read through
-    the scenario gives the mask worked out by hand; the run hashes the DXF."""
-    if not hasattr(io, "read_cave_dxf"):
-        pytest.skip("jaxcave.io.read_cave_dxf not available yet")
-    ezdxf = pytest.importorskip("ezdxf")
+    """A flat cave back in a DXF read through the scenario gives the mask worked out
+    by hand; the run hashes the DXF."""
+    import ezdxf
+
     doc = ezdxf.new()
     msp = doc.modelspace()
     # a flat cave back at 510 m over the whole plan (3DFACE, two triangles)

@@ -128,19 +128,10 @@ def _cave_mask(scenario: Scenario, table: io.BlockModelTable):
         return io.read_cave_surface_csv(scenario.cave_surface, table)
     if scenario.cave_dxf is None:
         return None
-    read = getattr(io, "read_cave_dxf", None)
-    if read is None:
-        raise ScenarioError(
-            scenario.path,
-            "this jaxcave has no DXF reader (jaxcave.io.read_cave_dxf); give the "
-            "cave back as inputs.cave_surface (CSV) instead",
-            field="inputs.cave_dxf",
-            value=str(scenario.cave_dxf.name),
-        )
     layers = (
         None if scenario.cave_dxf_layers is None else list(scenario.cave_dxf_layers)
     )
-    return np.asarray(read(scenario.cave_dxf, table, layers=layers), bool)
+    return np.asarray(io.read_cave_dxf(scenario.cave_dxf, table, layers=layers), bool)
 
 
 def build_inputs(scenario: Scenario) -> FlowInputs:
