@@ -189,3 +189,58 @@ def test_concurrent_ensemble_equals_sequential_runs():
         coupled.simulate_coupled_ensemble(
             bm, dps, sched, params, keys=keys, stress_key=keys[0]
         )
+
+
+@pytest.mark.parametrize("interval", [1, 2])
+def test_resumed_run_equals_one_call(interval):
+    # a run in two chunks (the second resuming the first) is bit for bit one call
+    # over the whole schedule: flow, stress readings, probes, fragmentation
+    import jaxcave.comminution as cm
+
+    bm, dps, sched = _setup()
+    params = flow.FlowParams(4.0, 0.5)
+    sizes = coupled.sieve_series(600.0, 10)
+    frag = coupled.TravelDistanceFragmentation(
+        jnp.asarray(0.05),
+        jnp.asarray(1.0),
+        jnp.asarray(0.05),
+        coupled.BCCMReport(
+            [coupled.psd_from_percentiles(sizes, 0.15, 0.3)], cm.bccm_preset("A")
+        ),
+    )
+    bm = flow.BlockModel(
+        np.zeros(bm.shape, np.int32),
+        2000.0,
+        0.3,
+        attributes={"ucs_MPa": np.full(bm.shape, 60.0)},
+        cell_size=CS,
+    )
+    kw = dict(
+        key=jax.random.key(4),
+        stress=_coupling(interval),
+        fragmentation=frag,
+        probes=(coupled.LoadCellProbe("dp", [(1, 2)], level=0),),
+        progress=False,
+    )
+    days = np.array([30.0, 20.0, 30.0, 10.0])
+    whole = coupled.simulate_coupled(bm, dps, sched, params, period_days=days, **kw)
+    big = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    first = coupled.simulate_coupled(
+        bm, dps, sched[:2], params, period_days=days[:2], state=big, **kw
+    )
+    both = coupled.simulate_coupled(
+        bm, dps, sched[2:], params, period_days=days[2:], resume=first, **kw
+    )
+    _assert_tree_equal(
+        (both.state, both.history, both.probes, both.frag_state, both.frag_report),
+        (whole.state, whole.history, whole.probes, whole.frag_state, whole.frag_report),
+    )
+    assert whole.probes.period.shape[0] == 1 + 4 // interval
+    if interval == 2:  # a chunk that does not end on a reading cannot be resumed
+        one = coupled.simulate_coupled(
+            bm, dps, sched[:1], params, period_days=days[:1], state=big, **kw
+        )
+        with pytest.raises(ValueError, match="multiple of"):
+            coupled.simulate_coupled(
+                bm, dps, sched[1:], params, period_days=days[1:], resume=one, **kw
+            )

@@ -20,7 +20,6 @@ stress model the hook gets the lithostatic overburden of the current state
 
 from __future__ import annotations
 
-import inspect
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -53,13 +52,7 @@ from ._stress import (
 
 __all__ = ["CoupledResult", "simulate_coupled", "stress_key_for"]
 
-_HAS_BACKEND = "backend" in inspect.signature(run_period).parameters
-if _HAS_BACKEND:
-    _run_period_jit = eqx.filter_jit(run_period)
-else:  # pragma: no cover - older flow module without the native backend
-    _run_period_jit = eqx.filter_jit(
-        lambda s, t, p, *, key, backend="jax": run_period(s, t, p, key=key)
-    )
+_run_period_jit = eqx.filter_jit(run_period)
 
 
 def stress_key_for(key: jax.Array) -> jax.Array:
@@ -149,6 +142,8 @@ def simulate_coupled(
     stress_key: jax.Array | None = None,
     save_fields: bool = False,
     save_grids: bool = False,
+    state: FlowState | None = None,
+    resume: CoupledResult | None = None,
 ) -> CoupledResult:
     """Flow, stress during draw and fragmentation during flow, coupled per period.
 
@@ -167,6 +162,14 @@ def simulate_coupled(
         stress_key: key of the s field (default :func:`stress_key_for` ``(key)``).
         save_fields: keep the 3-D sigma_v field of every reading.
         save_grids: keep the stress grids (moving masks) of every reading.
+        state: start from this flow state instead of a fresh one (e.g. one made
+            with the log capacity of a longer schedule, for a run in chunks).
+        resume: continue a run: the result of the same call (same key, models,
+            probes and options) over the earlier periods; ``schedule`` and
+            ``period_days`` are then the remaining periods, and the result covers
+            all periods, bit for bit the result of one call over the whole
+            schedule. With both stress and fragmentation, the earlier periods must
+            end on a stress reading (a multiple of ``stress.interval``).
 
     Returns:
         :class:`CoupledResult`.
@@ -186,9 +189,17 @@ def simulate_coupled(
     days = np.broadcast_to(np.asarray(period_days, float), (P,))
     if np.any(~np.isfinite(days) | (days <= 0)):
         raise ValueError(f"period_days: expected finite values > 0, got {period_days}")
-    state = init_state(
-        block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
-    )
+    P0 = 0
+    if resume is not None:
+        if state is not None:
+            raise ValueError("state and resume: give one (resume carries its state)")
+        _check_resume(resume, stress, fragmentation, names)
+        state = resume.state
+        P0 = int(resume.history.tonnes.shape[0])
+    elif state is None:
+        state = init_state(
+            block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
+        )
     dt = state.parcel_density.dtype
     skey = stress_key_for(key) if stress_key is None else stress_key
     eps = None
@@ -204,6 +215,10 @@ def simulate_coupled(
     readings, periods, masses, fields, grids, balance = [], [], [], [], [], []
     last_field = None
     cum_mass = 0.0
+    if resume is not None:
+        # the same float sequence as the uninterrupted run's running sum
+        for t in resume.history.tonnes:
+            cum_mass += float(jnp.sum(t))
 
     def read(st, period):
         nonlocal last_field
@@ -221,11 +236,24 @@ def simulate_coupled(
             grids.append(grid)
         last_field = field
 
-    if stress is not None:
-        read(state, 0)
     fstate, reports = None, []
-    if fragmentation is not None:
-        fstate = fragmentation.init(state)
+    if resume is None:
+        if stress is not None:
+            read(state, 0)
+        if fragmentation is not None:
+            fstate = fragmentation.init(state)
+    else:
+        fstate = resume.frag_state
+        if stress is not None and fragmentation is not None:
+            if P0 % stress.interval:
+                raise ValueError(
+                    f"resume: the earlier run has {P0} periods, not a multiple of "
+                    f"stress.interval = {stress.interval}; the fragmentation needs "
+                    "the stress field of the last reading"
+                )
+            # the field of the reading at period P0: the same state, s field and
+            # compiled function give it bit for bit
+            last_field = _stress_eval(state, stress, eps, probes, save_field)[1]
     records = []
     bar = tqdm(
         range(P),
@@ -245,8 +273,8 @@ def simulate_coupled(
         records.append(rec)
         if stress is not None or probes:
             cum_mass += float(jnp.sum(rec.tonnes))
-        if stress is not None and (p + 1) % stress.interval == 0:
-            read(state, p + 1)
+        if stress is not None and (P0 + p + 1) % stress.interval == 0:
+            read(state, P0 + p + 1)
         if fragmentation is not None:
             t0 = time.perf_counter()
             if stress is None:
@@ -274,9 +302,9 @@ def simulate_coupled(
             names=names,
             period=jnp.asarray(periods, jnp.int32),
             mass_drawn_t=jnp.asarray(masses, dt),
-            sigma_v_Pa=jnp.stack(readings),
+            sigma_v_Pa=jnp.stack(readings) if readings else None,
         )
-    return CoupledResult(
+    out = CoupledResult(
         state=state,
         history=_stack(records),
         probes=series,
@@ -286,4 +314,50 @@ def simulate_coupled(
         frag_state=fstate,
         frag_report=_stack(reports) if reports else None,
         timings=timings,
+    )
+    return out if resume is None else _join(resume, out)
+
+
+def _check_resume(resume, stress, fragmentation, names) -> None:
+    if not isinstance(resume, CoupledResult):
+        raise ValueError(f"resume: expected a CoupledResult, got {type(resume)}")
+    if (resume.probes is None) != (stress is None):
+        raise ValueError("resume: the earlier run and this one differ in stress=")
+    if (resume.frag_state is None) != (fragmentation is None):
+        raise ValueError(
+            "resume: the earlier run and this one differ in fragmentation="
+        )
+    if resume.probes is not None and tuple(resume.probes.names) != names:
+        raise ValueError(
+            f"resume: probes {names} differ from the earlier run's "
+            f"{tuple(resume.probes.names)}"
+        )
+
+
+def _join(a: CoupledResult, b: CoupledResult) -> CoupledResult:
+    """``a`` (earlier periods) followed by ``b`` (the rest), as one run."""
+
+    def cat(x, y):
+        if x is None or y is None:
+            return x if y is None else y
+        return jax.tree.map(lambda u, v: jnp.concatenate([u, v]), x, y)
+
+    probes = None
+    if a.probes is not None:
+        probes = ProbeSeries(
+            names=a.probes.names,
+            period=cat(a.probes.period, b.probes.period),
+            mass_drawn_t=cat(a.probes.mass_drawn_t, b.probes.mass_drawn_t),
+            sigma_v_Pa=cat(a.probes.sigma_v_Pa, b.probes.sigma_v_Pa),
+        )
+    return CoupledResult(
+        state=b.state,
+        history=cat(a.history, b.history),
+        probes=probes,
+        stress_fields=cat(a.stress_fields, b.stress_fields),
+        grids=cat(a.grids, b.grids),
+        load_balance=cat(a.load_balance, b.load_balance),
+        frag_state=b.frag_state,
+        frag_report=cat(a.frag_report, b.frag_report),
+        timings={k: a.timings.get(k, 0.0) + v for k, v in b.timings.items()},
     )
