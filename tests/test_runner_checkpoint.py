@@ -77,16 +77,44 @@ def _counting(fn, calls):
     return wrapped
 
 
-def test_resume_without_checkpoint_and_coupled_runs_are_refused(
-    scenario, tmp_path, capsys
-):
+def test_resume_without_checkpoint_is_refused(scenario, tmp_path, capsys):
     out = tmp_path / "out"
     assert _cli.main(["run", str(scenario), "--out", str(out), "--resume"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
-    coupled = runner.bundled_scenario_path().parent / "demo_coupled.toml"
-    rc = _cli.main(["run", str(coupled), "--out", str(out), "--checkpoint-every", "2"])
-    assert rc == 2
-    lines = capsys.readouterr().err.strip().splitlines()
-    # the coupling note, then the one-line error
-    assert "flow-only" in lines[-1] and "flow-only" not in "".join(lines[:-1])
     assert not out.exists()
+
+
+def test_coupled_run_resumes_bit_for_bit(tmp_path, monkeypatch, capsys):
+    from jaxcave import coupled
+
+    sc = tmp_path / "sc"
+    shutil.copytree(runner.bundled_scenario_path().parent, sc)
+    toml = sc / "demo_coupled.toml"
+    base = ["run", str(toml), "--no-progress", "--workers", "1"]
+    whole = tmp_path / "whole"
+    assert _cli.main([*base, "--out", str(whole)]) == 0
+
+    real = coupled.simulate_coupled_ensemble
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    out = tmp_path / "out"
+    monkeypatch.setattr(coupled, "simulate_coupled_ensemble", flaky)
+    assert _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"]) == 130
+    monkeypatch.setattr(coupled, "simulate_coupled_ensemble", real)
+    assert (
+        json.loads((checkpoint_dir(out) / "meta.json").read_text())["periods_done"] == 2
+    )
+    calls.clear()
+    monkeypatch.setattr(coupled, "simulate_coupled_ensemble", _counting(real, calls))
+    rc = _cli.main([*base, "--out", str(out), "--checkpoint-every", "2", "--resume"])
+    assert rc == 0, capsys.readouterr().err
+    assert len(calls) == 2  # periods 2-3 and 4-5: 0-1 came from the checkpoint
+    # the report holds tonnes, dilution, BCCM d10/d50/d80 and stress-time
+    assert _reports(out) == _reports(whole)
+    assert not checkpoint_dir(out).exists()

@@ -31,6 +31,7 @@ def simulate_coupled_ensemble(
     keys: jax.Array,
     workers: int | None = None,
     progress: bool | None = None,
+    resume: list[CoupledResult] | None = None,
     **kwargs,
 ) -> list[CoupledResult]:
     """:func:`simulate_coupled` once per key, ``workers`` replicates at a time.
@@ -45,6 +46,8 @@ def simulate_coupled_ensemble(
             with ``workers`` (one flow state and stress field each).
         progress: a bar over periods (``workers = 1``) or over finished
             replicates (``workers > 1``); default tqdm's choice.
+        resume: per replicate, the result of the earlier periods to continue
+            (:func:`simulate_coupled`'s ``resume``), in key order.
         **kwargs: the other keywords of :func:`simulate_coupled` (``stress``,
             ``fragmentation``, ``probes``, ``period_days``, ``backend``,
             ``save_fields``, ``save_grids``); ``stress_key`` is derived per
@@ -72,14 +75,21 @@ def simulate_coupled_ensemble(
         workers = 1  # its C kernel is not known to be safe to run concurrently
     workers = min(workers, R)
     args = (block_model, drawpoints, schedule, flow_params)
+    if resume is not None and len(resume) != R:
+        raise ValueError(
+            f"resume: expected {R} results (one per key), got {len(resume)}"
+        )
+    earlier = [None] * R if resume is None else list(resume)
 
     if workers == 1:
         return [
-            simulate_coupled(*args, key=k, progress=progress, **kwargs) for k in keys
+            simulate_coupled(*args, key=k, progress=progress, resume=r, **kwargs)
+            for k, r in zip(keys, earlier, strict=True)
         ]
 
-    def one(k):
-        return simulate_coupled(*args, key=k, progress=False, **kwargs)
+    def one(kr):
+        k, r = kr
+        return simulate_coupled(*args, key=k, progress=False, resume=r, **kwargs)
 
     bar = tqdm(
         total=R,
@@ -90,7 +100,7 @@ def simulate_coupled_ensemble(
     # pool.map yields in key order; the first calls may trace and compile the same
     # steps concurrently (duplicated compile work, same compiled code)
     with bar, ThreadPoolExecutor(max_workers=workers) as pool:
-        for res in pool.map(one, list(keys)):
+        for res in pool.map(one, list(zip(keys, earlier, strict=True))):
             out.append(res)
             bar.update()
     return out

@@ -10,8 +10,11 @@ uninterrupted one (tested). The checkpoint records the SHA-256 of every input fi
 the seed and the replicates; resuming with anything different is refused. It is
 removed when the run's outputs are complete.
 
-Coupled scenarios (a ``[coupling]`` table) are not checkpointed: their
-fragmentation state and stress readings are not part of the flow state.
+Coupled scenarios (a ``[coupling]`` table) save every replicate's
+:class:`jaxcave.coupled.CoupledResult` so far (flow and fragmentation states,
+history, stress readings, reports) and resume with
+:func:`jaxcave.coupled.simulate_coupled`'s ``resume``; with stress and
+fragmentation, ``K`` must be a multiple of the stress interval.
 """
 
 from __future__ import annotations
@@ -72,20 +75,7 @@ class Checkpoint:
         tmp.write_text(json.dumps(meta, indent=2) + "\n")
         os.replace(tmp, self.dir / "meta.json")
 
-    def load(self, like, periods_of):
-        """Read a checkpoint into the structure of ``like``.
-
-        Args:
-            like: a tree of the saved structure (shapes may differ along the
-                history's period axis); its leaves give dtypes and ranks.
-            periods_of: ``periods_of(periods_done) -> like`` with the shapes
-                expected after that many periods.
-
-        Returns:
-            ``(tree, periods_done)``. Raises :class:`ScenarioError` when the
-            checkpoint belongs to another run or does not match the expected
-            shapes.
-        """
+    def _meta(self) -> dict:
         meta_path = self.dir / "meta.json"
         try:
             meta = json.loads(meta_path.read_text())
@@ -105,24 +95,63 @@ class Checkpoint:
                     f"{_short(meta.get(k))} there, {_short(want)} now); remove "
                     f"{self.dir} or run without --resume",
                 )
+        return meta
+
+    def load(self, like, periods_of):
+        """Read a checkpoint into the structure of ``like``.
+
+        Args:
+            like: a tree of the saved structure (shapes may differ along the
+                history's period axis); its leaves give dtypes and ranks.
+            periods_of: ``periods_of(periods_done) -> like`` with the shapes
+                expected after that many periods.
+
+        Returns:
+            ``(tree, periods_done)``. Raises :class:`ScenarioError` when the
+            checkpoint belongs to another run or does not match the expected
+            shapes.
+        """
+        meta = self._meta()
         done = int(meta["periods_done"])
         expect = periods_of(done)
         leaves, treedef = jax.tree.flatten(expect)
-        with np.load(self.dir / "state.npz") as z:
-            got = [z[f"leaf{i:04d}"] for i in range(len(z.files))]
+        got = self._leaves()
         if len(got) != len(leaves) or any(
             g.shape != np.shape(w) or g.dtype != np.asarray(w).dtype
             for g, w in zip(got, leaves, strict=False)
         ):
-            raise ScenarioError(
-                self.dir / "state.npz",
-                "the checkpoint's arrays do not match this scenario (written by "
-                "another jaxcave version?); remove it or run without --resume",
-            )
+            raise ScenarioError(self.dir / "state.npz", _MISMATCH)
         return jax.tree.unflatten(treedef, got), done
+
+    def load_structure(self, template):
+        """Read a checkpoint whose array shapes are not known in advance (a
+        coupled run's readings and reports): ``template`` gives the tree
+        structure, and each leaf's dtype and rank.
+
+        Returns ``(tree, periods_done)``; raises :class:`ScenarioError` as
+        :meth:`load`."""
+        meta = self._meta()
+        leaves, treedef = jax.tree.flatten(template)
+        got = self._leaves()
+        if len(got) != len(leaves) or any(
+            g.dtype != np.asarray(w).dtype or g.ndim != np.ndim(w)
+            for g, w in zip(got, leaves, strict=False)
+        ):
+            raise ScenarioError(self.dir / "state.npz", _MISMATCH)
+        return jax.tree.unflatten(treedef, got), int(meta["periods_done"])
+
+    def _leaves(self) -> list:
+        with np.load(self.dir / "state.npz") as z:
+            return [z[f"leaf{i:04d}"] for i in range(len(z.files))]
 
     def remove(self) -> None:
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+_MISMATCH = (
+    "the checkpoint's arrays do not match this scenario (written by another "
+    "jaxcave version?); remove it or run without --resume"
+)
 
 
 def _short(v) -> str:

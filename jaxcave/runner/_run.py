@@ -130,17 +130,12 @@ def simulate_scenario(
     key = jax.random.key(seed)
     t0 = time.perf_counter()
     args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
-    if inputs.coupling is not None:
-        if checkpoint is not None or resume:
-            raise ScenarioError(
-                sc.path,
-                "checkpoints are for flow-only scenarios: a coupled run's "
-                "fragmentation state and stress readings are not saved",
-                field="coupling",
-            )
-        return _simulate_coupled(inputs, args, R, seed, key, progress, t0, workers)
     if resume and checkpoint is None:
         raise ValueError("resume: needs a checkpoint")
+    if inputs.coupling is not None:
+        return _simulate_coupled(
+            inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume
+        )
     if checkpoint is not None:
         st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume)
         jax.block_until_ready(h)
@@ -204,26 +199,78 @@ def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
     return states, jax.tree.map(jnp.asarray, history)
 
 
+def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list:
+    """The coupled run, ``ckpt.every`` periods at a time, saved after each chunk
+    (every replicate's :class:`jaxcave.coupled.CoupledResult` so far)."""
+    from ..coupled import simulate_coupled, simulate_coupled_ensemble
+
+    c = inputs.coupling
+    bm, dps, sched, params = args
+    P = sched.shape[0]
+    days = np.broadcast_to(np.asarray(c.period_days, float), (P,))
+    if c.stress is not None and c.fragmentation is not None:
+        if ckpt.every % c.stress.interval:
+            raise ScenarioError(
+                inputs.scenario.path,
+                f"--checkpoint-every {ckpt.every}: expected a multiple of the stress "
+                f"interval ({c.stress.interval} periods), so that each chunk ends on "
+                "a stress reading",
+                field="coupling.stress.interval",
+            )
+    big = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    R = kw["keys"].shape[0]
+    done, runs = 0, None
+    if resume:
+        if not ckpt.exists():
+            raise ScenarioError(
+                ckpt.dir, "--resume: no checkpoint of this output folder to resume"
+            )
+        # the structure of a result: one period without draw (shapes aside, every
+        # run of this scenario has it)
+        template = simulate_coupled(
+            bm, dps, np.zeros_like(sched[:1]), params, key=kw["keys"][0],
+            stress=c.stress, fragmentation=c.fragmentation, probes=kw["probes"],
+            period_days=days[:1], state=big, progress=False,
+        )  # fmt: skip
+        runs, done = ckpt.load_structure([template] * R)
+    while done < P:
+        stop = min(P, done + ckpt.every)
+        runs = simulate_coupled_ensemble(
+            bm,
+            dps,
+            sched[done:stop],
+            params,
+            period_days=days[done:stop],
+            resume=runs,
+            **(kw if runs is not None else dict(kw, state=big)),
+        )
+        done = stop
+        ckpt.save(runs, done)
+    return runs
+
+
 def _simulate_coupled(
-    inputs, args, R, seed, key, progress, t0, workers=None
+    inputs, args, R, seed, key, progress, t0, workers=None, ckpt=None, resume=False
 ) -> RunResult:
     from ..coupled import simulate_coupled_ensemble
 
     c = inputs.coupling
     keys = key[None] if R == 1 else jax.random.split(key, R)
     probes = () if c.stress is None else extraction_probes(inputs)
-    # replicates run concurrently on the CPU cores (results identical to
-    # sequential runs: each depends on its key only)
-    runs = simulate_coupled_ensemble(
-        *args,
+    kw = dict(
         keys=keys,
         stress=c.stress,
         fragmentation=c.fragmentation,
-        period_days=c.period_days,
         progress=progress,
         probes=probes,
         workers=workers,
     )
+    # replicates run concurrently on the CPU cores (results identical to
+    # sequential runs: each depends on its key only)
+    if ckpt is None:
+        runs = simulate_coupled_ensemble(*args, period_days=c.period_days, **kw)
+    else:
+        runs = _coupled_in_chunks(inputs, args, kw, ckpt, resume)
     st, h = jax.tree.map(lambda *x: jnp.stack(x), *[(r.state, r.history) for r in runs])
     jax.block_until_ready(h)
     frag = None
