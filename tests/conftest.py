@@ -9,3 +9,25 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_dtype_promotion", "strict")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def quiet_demo(tmp_path):
+    """The bundled scenario folder copied to tmp_path with figures and fields off
+    (report-only runs); returns the path of its demo.toml."""
+    import shutil
+
+    from jaxcave import runner
+
+    sc = tmp_path / "sc"
+    shutil.copytree(runner.bundled_scenario_path().parent, sc)
+    toml = sc / "demo.toml"
+    toml.write_text(
+        toml.read_text()
+        .replace("figures = true", "figures = false")
+        .replace("fields = true", "fields = false")
+    )
+    return toml

@@ -112,19 +112,10 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_four_forced_host_devices_equal_one_device(tmp_path):
-    import shutil
-
+def test_four_forced_host_devices_equal_one_device(tmp_path, quiet_demo):
     from jaxcave import _cli, runner
 
-    sc = tmp_path / "sc"
-    shutil.copytree(runner.bundled_scenario_path().parent, sc)
-    toml = sc / "demo.toml"
-    toml.write_text(
-        toml.read_text()
-        .replace("figures = true", "figures = false")
-        .replace("fields = true", "fields = false")
-    )
+    toml = quiet_demo
     env = dict(os.environ)
     env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.Popen(

@@ -11,16 +11,8 @@ from jaxcave.runner._checkpoint import checkpoint_dir
 
 
 @pytest.fixture
-def scenario(tmp_path):
-    sc = tmp_path / "sc"
-    shutil.copytree(runner.bundled_scenario_path().parent, sc)
-    toml = sc / "demo.toml"
-    toml.write_text(
-        toml.read_text()
-        .replace("figures = true", "figures = false")
-        .replace("fields = true", "fields = false")
-    )
-    return toml
+def scenario(quiet_demo):
+    return quiet_demo
 
 
 def _reports(out):

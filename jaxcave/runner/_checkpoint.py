@@ -97,39 +97,13 @@ class Checkpoint:
                 )
         return meta
 
-    def load(self, like, periods_of):
-        """Read a checkpoint into the structure of ``like``.
+    def load(self, template):
+        """Read a checkpoint into the tree structure of ``template``, which also
+        gives each leaf's dtype and rank (shapes grow with the periods done).
 
-        Args:
-            like: a tree of the saved structure (shapes may differ along the
-                history's period axis); its leaves give dtypes and ranks.
-            periods_of: ``periods_of(periods_done) -> like`` with the shapes
-                expected after that many periods.
-
-        Returns:
-            ``(tree, periods_done)``. Raises :class:`ScenarioError` when the
-            checkpoint belongs to another run or does not match the expected
-            shapes.
-        """
-        meta = self._meta()
-        done = int(meta["periods_done"])
-        expect = periods_of(done)
-        leaves, treedef = jax.tree.flatten(expect)
-        got = self._leaves()
-        if len(got) != len(leaves) or any(
-            g.shape != np.shape(w) or g.dtype != np.asarray(w).dtype
-            for g, w in zip(got, leaves, strict=False)
-        ):
-            raise ScenarioError(self.dir / "state.npz", _MISMATCH)
-        return jax.tree.unflatten(treedef, got), done
-
-    def load_structure(self, template):
-        """Read a checkpoint whose array shapes are not known in advance (a
-        coupled run's readings and reports): ``template`` gives the tree
-        structure, and each leaf's dtype and rank.
-
-        Returns ``(tree, periods_done)``; raises :class:`ScenarioError` as
-        :meth:`load`."""
+        Returns ``(tree, periods_done)``. Raises :class:`ScenarioError` when the
+        checkpoint belongs to another run (inputs, seed, replicates, periods) or
+        its arrays do not fit the template."""
         meta = self._meta()
         leaves, treedef = jax.tree.flatten(template)
         got = self._leaves()

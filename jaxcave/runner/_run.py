@@ -163,17 +163,14 @@ def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
         flow.run_period, st0, jnp.asarray(sched[0], dt), params, key=keys[0]
     )
 
-    def expected(done):
-        hist = jax.tree.map(lambda s: np.zeros((R, done, *s.shape), s.dtype), rec)
-        return states, hist
-
-    done, history = 0, expected(0)[1]
+    done = 0
+    history = jax.tree.map(lambda s: np.zeros((R, 0, *s.shape), s.dtype), rec)
     if resume:
         if not ckpt.exists():
             raise ScenarioError(
                 ckpt.dir, "--resume: no checkpoint of this output folder to resume"
             )
-        (states, history), done = ckpt.load(expected(0), expected)
+        (states, history), done = ckpt.load((states, history))
         states = jax.tree.map(jnp.asarray, states)
     while done < P:
         stop = min(P, done + ckpt.every)
@@ -232,7 +229,7 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
             stress=c.stress, fragmentation=c.fragmentation, probes=kw["probes"],
             period_days=days[:1], state=big, progress=False,
         )  # fmt: skip
-        runs, done = ckpt.load_structure([template] * R)
+        runs, done = ckpt.load([template] * R)
     while done < P:
         stop = min(P, done + ckpt.every)
         runs = simulate_coupled_ensemble(
