@@ -12,7 +12,9 @@ complete (``jaxcave.runner``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import shutil
 import sys
 import time
@@ -50,15 +52,24 @@ def _cmd_calibrate_stress(args) -> int:
 
     start = time.perf_counter()
     models = load_stress_static_models(args.data)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    kwargs = {} if args.replicates is None else {"n_replicates": args.replicates}
-    results = calibrate_static_models(models, **kwargs)
-    path = out / "stress_static_calibration.csv"
-    write_calibration_csv(results, path)
+    with _output(args) as folder:
+        kwargs = {} if args.replicates is None else {"n_replicates": args.replicates}
+        results = calibrate_static_models(models, **kwargs)
+        name = "stress_static_calibration.csv"
+        with folder.writing(name) as p:
+            write_calibration_csv(results, p)
+        out = folder.commit()
     print(calibration_table(results))
-    print(f"wrote {path}; ran in {time.perf_counter() - start:.1f} s")
+    print(f"wrote {out / name}; ran in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _output(args):
+    """The output folder of a command (jaxcave._fs.OutputFolder: locked, vetted
+    and staged now, before any work; notes printed as they come)."""
+    from ._fs import OutputFolder
+
+    return OutputFolder(args.out, force=args.force)
 
 
 def _cmd_calibrate_bccm(args) -> int:
@@ -77,6 +88,21 @@ def _cmd_calibrate_bccm(args) -> int:
     start = time.perf_counter()
     tests = cm.read_bccm_tests_csv(args.data, tau_day=args.tau_day)
     model0 = cm.bccm_preset(args.start, "normalized")
+    with _output(args) as folder:
+        results = _fit_bccm(cm, tests, model0, args)
+        with folder.writing("bccm_calibration.csv"):
+            cm.write_bccm_comparison(tests, results, folder.stage)
+        with folder.writing("bccm_calibration.png"):
+            _bccm_figure(tests, results, folder.stage)
+        out = folder.commit()
+    print(_bccm_table(results))
+    names = ("bccm_calibration.csv", "bccm_calibration_psd.csv", "bccm_calibration.png")
+    print(f"wrote {', '.join(str(out / n) for n in names)}")
+    print(f"ran in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _fit_bccm(cm, tests, model0, args) -> dict:
     results = {}
     for rock, t in tests.items():
         d = t.data
@@ -89,12 +115,7 @@ def _cmd_calibrate_bccm(args) -> int:
         results[rock] = cm.compare_bccm_models(
             d, model0, steps=(args.steps, args.steps)
         )
-    paths = cm.write_bccm_comparison(tests, results, args.out)
-    print(_bccm_table(results))
-    paths.append(_bccm_figure(tests, results, Path(args.out)))
-    print(f"wrote {', '.join(str(p) for p in paths)}")
-    print(f"ran in {time.perf_counter() - start:.1f} s")
-    return 0
+    return results
 
 
 def _bccm_table(results) -> str:
@@ -171,20 +192,21 @@ def _cmd_calibrate_travel(args) -> int:
     from .io import write_csv
 
     start = time.perf_counter()
-    model, fit = cm.fit_r50(
-        cm.travel_data(psd_path=args.data, materials_path=args.materials)
-    )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = write_csv(
-        out / "travel_r50_calibration.csv",
-        {
-            "alpha_mm_per_m": [float(model.alpha)],
-            "beta": [float(model.beta)],
-            "sse_mm2": [float(fit.loss)],
-            "converged": [bool(fit.converged)],
-        },
-    )
+    data = cm.travel_data(psd_path=args.data, materials_path=args.materials)
+    with _output(args) as folder:
+        model, fit = cm.fit_r50(data)
+        name = "travel_r50_calibration.csv"
+        with folder.writing(name) as p:
+            write_csv(
+                p,
+                {
+                    "alpha_mm_per_m": [float(model.alpha)],
+                    "beta": [float(model.beta)],
+                    "sse_mm2": [float(fit.loss)],
+                    "converged": [bool(fit.converged)],
+                },
+            )
+        path = folder.commit() / name
     print(
         f"R50 = alpha (sigma_v / UCS)^beta: alpha = {float(model.alpha):.4g} mm/m, "
         f"beta = {float(model.beta):.4g}"
@@ -241,6 +263,7 @@ def _run_scenario(scenario, args) -> int:
         workers=args.workers,
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
+        force=args.force,
     )
     notes = json.loads((out / runner.SUMMARY).read_text())["notes"]
     for note in notes:
@@ -274,12 +297,17 @@ def _cmd_mine_scale(args) -> int:
         out_dir=args.out,
         progress=True if args.scale >= 1 else None,
         workers=args.workers,
+        force=args.force,
     )
     print(f"wrote {args.out} in {summary['run_time_s']:.0f} s")
     return 0
 
 
 def _cmd_check(args) -> int:
+    import jax
+
+    # read and validate in the precision of 'run', for the same verdict
+    jax.config.update("jax_enable_x64", True)
     from . import runner
 
     sc = runner.load_scenario(args.scenario)
@@ -307,7 +335,7 @@ def _cmd_init(args) -> int:
     return 0
 
 
-def _nonneg_int(lo: int):
+def _nonneg_int(lo: int, hi: int | None = None):
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -317,9 +345,24 @@ def _nonneg_int(lo: int):
             ) from None
         if v < lo:
             raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"expected an integer <= {hi}, got {v}")
         return v
 
     return parse
+
+
+_SEED_MAX = 2**63 - 1  # jax.random.key takes a signed 64-bit seed
+
+
+def _add_force(p):
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="when the output folder exists and is not an unchanged jaxcave "
+        "output, move it aside to DIR.replaced-TIMESTAMP instead of refusing "
+        "(nothing is deleted)",
+    )
 
 
 def _add_workers(p):
@@ -348,7 +391,7 @@ def _add_run_options(p, out_default=None):
     )
     p.add_argument(
         "--seed",
-        type=_nonneg_int(0),
+        type=_nonneg_int(0, _SEED_MAX),
         default=None,
         metavar="S",
         help="integer seed of jax.random.key (default: the scenario's run.seed)",
@@ -383,6 +426,7 @@ def _add_run_options(p, out_default=None):
         "inputs, seed and replicates); the result is bit for bit the "
         "uninterrupted run's",
     )
+    _add_force(p)
 
 
 _OUTPUTS = (
@@ -449,8 +493,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/mine_scale", help="output folder")
     p.add_argument("--scale", type=float, default=0.25, help="grid scale (1: full)")
     p.add_argument("--replicates", type=int, default=3, help="ensemble size")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument(
+        "--seed", type=_nonneg_int(0, _SEED_MAX), default=0, help="random seed"
+    )
     _add_workers(p)
+    _add_force(p)
     p.set_defaults(func=_cmd_mine_scale)
 
     p = sub.add_parser(
@@ -496,7 +543,10 @@ def _parser() -> argparse.ArgumentParser:
         help="a CSV with the columns of stress_static_physical_models.csv "
         "(default: the bundled one)",
     )
-    p.add_argument("--out", default="results", help="output folder")
+    p.add_argument(
+        "--out", default="results/calibrate_stress", help="output folder (created)"
+    )
+    _add_force(p)
     p.add_argument(
         "--replicates", type=_nonneg_int(1), default=None, help="CA replicates"
     )
@@ -537,7 +587,10 @@ def _parser() -> argparse.ArgumentParser:
         default=100,
         help="Levenberg-Marquardt steps per fitting stage (default 100)",
     )
-    p.add_argument("--out", default="results", help="output folder")
+    p.add_argument(
+        "--out", default="results/calibrate_bccm", help="output folder (created)"
+    )
+    _add_force(p)
     p.set_defaults(func=_cmd_calibrate_bccm)
     p = calsub.add_parser(
         "travel",
@@ -560,28 +613,68 @@ def _parser() -> argparse.ArgumentParser:
         help="the materials' properties, with the columns of "
         "travel_distance_materials.csv (default: the bundled one)",
     )
-    p.add_argument("--out", default="results", help="output folder")
+    p.add_argument(
+        "--out", default="results/calibrate_travel", help="output folder (created)"
+    )
+    _add_force(p)
     p.set_defaults(func=_cmd_calibrate_travel)
     return parser
 
 
+class _Terminated(BaseException):
+    """SIGTERM, turned into an exception so that the stage and lock are cleaned."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``jaxcave`` script; returns the exit status."""
+    script = argv is None  # the console script, not a caller in-process
+    if script:
+        import signal
+
+        signal.signal(signal.SIGTERM, _on_sigterm)
     args = _parser().parse_args(argv)
     try:
-        return args.func(args)
+        rc = args.func(args)
+        if script:
+            sys.stdout.flush()  # a closed pipe shows here, inside the try
+        return rc
     except _Unavailable as e:
         print(f"jaxcave: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except ValueError as e:  # InputError, ScenarioError, DataFormatError
+    except ValueError as e:  # InputError, ScenarioError, OutputError...
         print(f"jaxcave: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:
+        # the reader went away (``jaxcave datasets -v | head``): stop quietly,
+        # as 'yes | head' does; the unflushed rest goes to /dev/null
+        _silence_stdout()
+        return 128 + 13  # SIGPIPE's status
     except OSError as e:  # e.g. an output folder that cannot be written
-        print(f"jaxcave: {e.filename or ''}: {e.strerror or e}", file=sys.stderr)
+        where = e.filename or "jaxcave"
+        print(f"jaxcave: {where}: {e.strerror or e}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, _Terminated) as e:
+        rc = 130 if isinstance(e, KeyboardInterrupt) else 143
         print("jaxcave: interrupted; no output folder was completed", file=sys.stderr)
-        return 130
+        if script:
+            # worker threads may still be inside a JAX call: leave without the
+            # interpreter's teardown under them (the stage and lock are cleaned
+            # already, on the way here)
+            sys.stderr.flush()
+            with contextlib.suppress(Exception):
+                sys.stdout.flush()
+            os._exit(rc)
+        return rc
+
+
+def _silence_stdout() -> None:
+    with contextlib.suppress(Exception):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 if __name__ == "__main__":  # pragma: no cover

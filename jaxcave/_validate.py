@@ -3,16 +3,50 @@
 Concrete values (Python numbers, NumPy arrays, concrete JAX arrays) are checked
 eagerly and raise ``ValueError`` naming the field, the value and what was
 expected. Traced values (inside ``jit``/``vmap``/``grad``) cannot be inspected,
-so the same check becomes an ``equinox.error_if`` on the returned value.
+so the same check becomes an ``equinox.error_if`` on the returned value (use the
+returned value, or the check is dropped).
+
+The checks inside ``jit`` cost a little (one reduction and a branch per checked
+value). They are on by default; :func:`set_jit_checks` (or the environment
+variable ``JAXCAVE_JIT_CHECKS=0`` at import) turns them off for speed, for
+functions traced afterwards (already compiled functions keep what they were
+traced with). Eager checks of concrete values always run.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import numpy as np
+
+_JIT_CHECKS = os.environ.get("JAXCAVE_JIT_CHECKS", "1") not in ("0", "false", "no")
+
+
+def set_jit_checks(enabled: bool) -> bool:
+    """Switch the ``equinox.error_if`` checks of traced values on or off (for
+    functions traced from now on); returns the previous setting."""
+    global _JIT_CHECKS
+    old, _JIT_CHECKS = _JIT_CHECKS, bool(enabled)
+    return old
+
+
+def jit_checks_enabled() -> bool:
+    """Whether traced values are checked (:func:`set_jit_checks`)."""
+    return _JIT_CHECKS
+
+
+@contextlib.contextmanager
+def jit_checks(enabled: bool):
+    """Context manager form of :func:`set_jit_checks`."""
+    old = set_jit_checks(enabled)
+    try:
+        yield
+    finally:
+        set_jit_checks(old)
 
 
 def is_traced(x) -> bool:
@@ -37,6 +71,8 @@ def check(x, bad: Callable, name: str, expected: str):
         expected: what was expected, e.g. ``"> 0"``.
     """
     if is_traced(x):
+        if not _JIT_CHECKS:
+            return x
         return eqx.error_if(x, bad(x), f"{name}: expected {expected}")
     arr = np.asarray(x)
     flags = np.asarray(bad(arr))
@@ -49,12 +85,14 @@ def check(x, bad: Callable, name: str, expected: str):
 
 def check_positive(x, name: str):
     """``x > 0`` everywhere (NaN fails)."""
-    return check(x, lambda v: ~(v > 0), name, "a finite value > 0")
+    return check(x, lambda v: ~((v > 0) & (v < float("inf"))), name,
+                 "a finite value > 0")  # fmt: skip
 
 
 def check_nonnegative(x, name: str):
     """``x >= 0`` everywhere (NaN fails)."""
-    return check(x, lambda v: ~(v >= 0), name, "a finite value >= 0")
+    return check(x, lambda v: ~((v >= 0) & (v < float("inf"))), name,
+                 "a finite value >= 0")  # fmt: skip
 
 
 def check_open_interval(x, lo: float, hi: float, name: str, unit: str = ""):

@@ -1,13 +1,12 @@
 """Checkpointed runs: an interrupted run resumed from its checkpoint writes exactly
 the report of the uninterrupted run; a checkpoint of another run is refused."""
 
-import json
 import shutil
 
 import pytest
 
 from jaxcave import _cli, flow, runner
-from jaxcave.runner._checkpoint import checkpoint_dir
+from jaxcave.runner._checkpoint import Checkpoint, checkpoint_dir
 
 
 @pytest.fixture
@@ -43,8 +42,8 @@ def test_interrupted_run_resumes_bit_for_bit(
     rc = _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"])
     assert rc == 130 and not out.exists()
     ck = checkpoint_dir(out)
-    meta = json.loads((ck / "meta.json").read_text())
-    assert meta["periods_done"] == 2 and meta["replicates"] == replicates
+    meta = _header(out)
+    assert meta["periods_done"] == 2 and meta["identity"]["replicates"] == replicates
     monkeypatch.setattr(flow, name, real)
 
     # another seed may not resume this checkpoint
@@ -59,6 +58,10 @@ def test_interrupted_run_resumes_bit_for_bit(
     assert len(calls) == 2  # periods 2-3 and 4-5 only: 0-1 came from the checkpoint
     assert _reports(out) == _reports(whole)  # byte for byte
     assert not ck.exists()  # removed once the outputs are complete
+
+
+def _header(out):
+    return Checkpoint(out, 1, {}).header()
 
 
 def _counting(fn, calls):
@@ -99,9 +102,7 @@ def test_coupled_run_resumes_bit_for_bit(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(coupled, "simulate_coupled_ensemble", flaky)
     assert _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"]) == 130
     monkeypatch.setattr(coupled, "simulate_coupled_ensemble", real)
-    assert (
-        json.loads((checkpoint_dir(out) / "meta.json").read_text())["periods_done"] == 2
-    )
+    assert _header(out)["periods_done"] == 2
     calls.clear()
     monkeypatch.setattr(coupled, "simulate_coupled_ensemble", _counting(real, calls))
     rc = _cli.main([*base, "--out", str(out), "--checkpoint-every", "2", "--resume"])

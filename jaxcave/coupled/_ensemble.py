@@ -99,8 +99,16 @@ def simulate_coupled_ensemble(
     out = []
     # pool.map yields in key order; the first calls may trace and compile the same
     # steps concurrently (duplicated compile work, same compiled code)
-    with bar, ThreadPoolExecutor(max_workers=workers) as pool:
-        for res in pool.map(one, list(zip(keys, earlier, strict=True))):
-            out.append(res)
-            bar.update()
+    with bar:
+        pool = ThreadPoolExecutor(max_workers=workers)
+        try:
+            for res in pool.map(one, list(zip(keys, earlier, strict=True))):
+                out.append(res)
+                bar.update()
+        except BaseException:
+            # Ctrl-C or an error: drop the replicates not started rather than
+            # run them all before the exception can propagate
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
     return out

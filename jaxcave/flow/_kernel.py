@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from ._checks import check_log, check_period_inputs
 from ._model import FlowParams
 from ._native import resolve_backend, run_period_native
 from ._state import AIR, GAP, ROCK, VOID, FlowState, Geometry
@@ -252,6 +253,7 @@ def run_period(
     Returns:
         The state after the period and its :class:`PeriodRecord`.
     """
+    state, tonnes, params = check_period_inputs(state, tonnes, params)
     geo = state.geometry
     dt = state.parcel_density.dtype
     D, M, A = geo.n_drawpoints, geo.n_materials, len(geo.attribute_names)
@@ -304,4 +306,4 @@ def _finish(st: FlowState, acc, s, moves) -> tuple[FlowState, PeriodRecord]:
         st,
         (acc["owed"], acc["ref"], st.period + 1),
     )
-    return st, rec
+    return check_log(st), rec

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -44,12 +45,36 @@ def log_capacity_for(block_model: BlockModel, schedule: np.ndarray) -> int:
     """An upper bound on the cells a schedule can extract (size of the origin log).
 
     With draws rounded to the nearest cell, a drawpoint draws at most
-    ``floor(total / t_min + 1/2)`` cells, ``t_min`` the lightest cell.
+    ``floor(total / t_min + 1/2)`` cells, ``t_min`` the lightest cell; and no
+    schedule extracts more cells than the block model's granular cells (each
+    cell leaves once), so the log never exceeds the cave whatever the tonnes.
     """
     gran = np.asarray(block_model.granular)
+    n_gran = int(gran.sum())
     t_min = float(np.asarray(block_model.cell_tonnes)[gran].min())
-    per_dp = np.floor(np.asarray(schedule).sum(axis=0) / t_min + 0.5) + 1
-    return int(per_dp.sum()) + 1
+    with np.errstate(over="ignore"):
+        per_dp = np.floor(np.asarray(schedule, float).sum(axis=0) / t_min + 0.5) + 1
+    return int(min(float(per_dp.sum()), n_gran)) + 1
+
+
+def _fit_log(state: FlowState, block_model: BlockModel, sched, batched: bool):
+    """A state whose extraction log can hold ``sched`` on top of what it logged:
+    grown (entries -1) when it was built for a shorter schedule."""
+    done = int(np.max(np.asarray(state.log_count)))
+    need = min(
+        done + log_capacity_for(block_model, sched),
+        int(np.asarray(block_model.granular).sum()) + 1,
+    )
+    L = state.geometry.log_capacity
+    if need <= L:
+        return state
+    pad = [(0, 0)] * batched + [(0, need - L)]
+    grow = {
+        f: jnp.pad(getattr(state, f), pad, constant_values=-1)
+        for f in ("log_marker", "log_drawpoint", "log_period")
+    }
+    geo = dataclasses.replace(state.geometry, log_capacity=need)
+    return dataclasses.replace(state, geometry=geo, **grow)
 
 
 def _stack(records: list[PeriodRecord]) -> PeriodRecord:
@@ -77,7 +102,9 @@ def simulate(
         params: :class:`FlowParams` (n, m, threshold).
         key: a ``jax.random`` key; period ``p`` uses ``fold_in(key, p)``.
         state: resume from this state (e.g. a loaded checkpoint); the schedule is
-            then the remaining periods. Default: a fresh state.
+            then the remaining periods. Default: a fresh state. A state whose
+            extraction log is too short for the remaining schedule gets a longer
+            one (same contents).
         progress: show a tqdm bar over periods (default: tqdm's own choice, on
             for terminals).
         backend: ``"jax"`` (reference, default), ``"native"`` (compiled sequential
@@ -93,6 +120,8 @@ def simulate(
         state = init_state(
             block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
         )
+    else:
+        state = _fit_log(state, block_model, sched, batched=False)
     dt = state.parcel_density.dtype
     records = []
     bar = tqdm(
@@ -167,6 +196,7 @@ def simulate_ensemble(
                 f"states: expected a leading replicate axis of {R} (one per key), "
                 f"got {sorted(lead)}"
             )
+        states = _fit_log(states, block_model, sched, batched=True)
         if R_pad != R:  # padded like the keys: repeating the first replicates
             states = jax.tree.map(lambda x: pad_batch(x, R_pad)[0], states)
     if step is not _run_period_vmap:

@@ -52,6 +52,10 @@ MASSFLOW_NUMERIC = frozenset(
     ).split()
 )
 _MAX_DENSITY_T_M3 = 25.0  # above any rock (native metals top out near 22 t/m^3)
+# below any rock or broken rock (pumice is about 0.25 t/m^3 in bulk): a smaller
+# value is a unit mistake, and tiny cell tonnes would make a cell of every gram
+_MIN_DENSITY_T_M3 = 0.1
+DENSITY_RANGE_KG_M3 = (_MIN_DENSITY_T_M3 * 1000.0, _MAX_DENSITY_T_M3 * 1000.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -317,7 +321,8 @@ def _density(table: Table, column: int, *, in_t_m3: bool, slow: bool) -> np.ndar
     values = parse_numbers(table, column, slow=slow)
     unit = "t/m^3" if in_t_m3 else "kg/m^3"
     top = _MAX_DENSITY_T_M3 * (1.0 if in_t_m3 else 1000.0)
-    for row in np.flatnonzero(~((values > 0) & (values <= top))):
+    bottom = _MIN_DENSITY_T_M3 * (1.0 if in_t_m3 else 1000.0)
+    for row in np.flatnonzero(~((values >= bottom) & (values <= top))):
         hint = (
             "; a value in kg/m^3? name the column density_kg_m3"
             if in_t_m3 and values[row] > top
@@ -326,7 +331,7 @@ def _density(table: Table, column: int, *, in_t_m3: bool, slow: bool) -> np.ndar
         raise table.error(
             int(row),
             column,
-            f"density must be > 0 and <= {top:g} {unit}{hint}",
+            f"density must be in [{bottom:g}, {top:g}] {unit}{hint}",
             table.rows[int(row)][column],
         )
     return values * 1000.0 if in_t_m3 else values

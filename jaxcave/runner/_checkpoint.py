@@ -1,14 +1,29 @@
-"""Checkpoints of a long flow run, and resuming one bit for bit.
+"""Checkpoints of a long run, and resuming one bit for bit.
 
 ``jaxcave run SCENARIO --out DIR --checkpoint-every K`` simulates K periods at a
-time and, after each chunk, writes the batched flow states and the history so far
-to the hidden sibling folder ``.DIR.checkpoint/`` (``state.npz`` and ``meta.json``,
-each replaced atomically). ``--resume`` continues from it. Because period ``p``
-draws its randomness from ``fold_in(key, p)`` and the state carries everything else
-(markers, owed tonnes, the extraction log), a resumed run is bit for bit the
-uninterrupted one (tested). The checkpoint records the SHA-256 of every input file,
-the seed and the replicates; resuming with anything different is refused. It is
-removed when the run's outputs are complete.
+time and, after each chunk, writes the run so far to the hidden sibling folder
+``.DIR.checkpoint/`` as **one file**, ``checkpoint.jxc``, replaced atomically (a
+unique temporary file opened with ``O_EXCL | O_NOFOLLOW`` inside the folder, then
+renamed; the folder is refused when it is a symbolic link). ``--resume``
+continues from it. Because period ``p`` draws its randomness from
+``fold_in(key, p)`` and the state carries everything else (markers, owed tonnes,
+the extraction log), a resumed run is bit for bit the uninterrupted one (tested).
+
+File layout (format 2)::
+
+    b"JAXCAVE-CHECKPOINT\\n" | header length (uint64, little endian) |
+    header (JSON: format, identity, periods_done, dtype and shape of every leaf) |
+    the leaves' bytes (C order) | SHA-256 of everything before (32 bytes)
+
+Nothing is unpickled. On load the checksum, the header, every leaf's dtype and
+shape, and the contents are checked: for flow states the grid codes and ranges,
+the conservation of parcels (every marker at most once, and the grid plus the
+extraction log account for every parcel of the block model), the log against the
+drawpoints' counts and the history, and that every float is finite. A damaged
+checkpoint, one of an older format and one written by another run (the SHA-256
+of every input file, the seed, the replicates, the periods) are refused with one
+line naming the file. The checkpoint is removed when the run's outputs are
+complete.
 
 Coupled scenarios (a ``[coupling]`` table) save every replicate's
 :class:`jaxcave.coupled.CoupledResult` so far (flow and fragmentation states,
@@ -19,24 +34,32 @@ fragmentation, ``K`` must be a multiple of the stress interval.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import os
-import shutil
+import struct
 from pathlib import Path
 
 import jax
 import numpy as np
 
+from .._fs import OutputError, exclusive_file
 from ._scenario import ScenarioError
 
-__all__ = ["Checkpoint", "checkpoint_dir"]
+__all__ = ["Checkpoint", "checkpoint_dir", "check_flow_states"]
 
-FORMAT = 1
+FORMAT = 2
+MAGIC = b"JAXCAVE-CHECKPOINT\n"
+FILE = "checkpoint.jxc"
+_TMP = ".tmp-"
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_DIRFLAGS = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | _NOFOLLOW
 
 
 def checkpoint_dir(out: str | Path) -> Path:
     """The checkpoint folder of output folder ``out``: ``.NAME.checkpoint``."""
-    out = Path(out).resolve()
+    out = Path(os.path.abspath(out))
     return out.with_name(f".{out.name}.checkpoint")
 
 
@@ -47,7 +70,7 @@ class Checkpoint:
         out: the run's output folder (the checkpoint is its hidden sibling).
         every: periods per chunk (>= 1).
         identity: what a resumed run must match (input hashes, seed, replicates,
-            periods); stored in ``meta.json``.
+            periods); stored in the header.
     """
 
     def __init__(self, out: str | Path, every: int, identity: dict):
@@ -56,70 +79,221 @@ class Checkpoint:
                 f"checkpoint_every: expected an integer >= 1 (periods), got {every!r}"
             )
         self.dir = checkpoint_dir(out)
+        self.path = self.dir / FILE
         self.every = every
         self.identity = identity
 
-    def exists(self) -> bool:
-        return (self.dir / "meta.json").is_file()
-
-    def save(self, tree, periods_done: int) -> None:
-        """Write ``tree`` (states, history) after ``periods_done`` periods."""
-        self.dir.mkdir(parents=True, exist_ok=True)
-        leaves = jax.tree.leaves(tree)
-        arrays = {f"leaf{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
-        tmp = self.dir / "state.tmp.npz"
-        np.savez(tmp, **arrays)
-        os.replace(tmp, self.dir / "state.npz")
-        meta = dict(self.identity, format=FORMAT, periods_done=int(periods_done))
-        tmp = self.dir / "meta.tmp.json"
-        tmp.write_text(json.dumps(meta, indent=2) + "\n")
-        os.replace(tmp, self.dir / "meta.json")
-
-    def _meta(self) -> dict:
-        meta_path = self.dir / "meta.json"
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError) as e:
-            msg = f"cannot read the checkpoint ({e})"
-            raise ScenarioError(meta_path, msg) from None
-        if meta.get("format") != FORMAT:
-            raise ScenarioError(
-                meta_path,
-                f"checkpoint format {meta.get('format')!r}, expected {FORMAT}",
+    # ------------------------------------------------------------- the folder
+    def _refuse_link(self) -> None:
+        if self.dir.is_symlink():
+            raise OutputError(
+                self.dir,
+                "the checkpoint folder is a symbolic link; jaxcave does not follow "
+                "links it did not create (remove it)",
             )
+        if self.dir.exists() and not self.dir.is_dir():
+            raise OutputError(self.dir, "the checkpoint folder is not a folder")
+
+    @contextlib.contextmanager
+    def _dir_fd(self, create: bool):
+        self._refuse_link()
+        if create:
+            with contextlib.suppress(FileExistsError):
+                os.mkdir(self.dir, 0o777)  # the umask applies
+        try:
+            fd = os.open(self.dir, _DIRFLAGS)
+        except OSError as e:
+            raise OutputError(
+                self.dir, f"cannot open the checkpoint folder: {e.strerror}"
+            ) from None
+        try:
+            yield fd
+        finally:
+            os.close(fd)
+
+    def exists(self) -> bool:
+        self._refuse_link()
+        old = (self.dir / "meta.json").exists() or (self.dir / "state.npz").exists()
+        return self.path.exists() or self.path.is_symlink() or old
+
+    # ------------------------------------------------------------------ save
+    def save(self, tree, periods_done: int) -> None:
+        """Write ``tree`` (e.g. states and history) after ``periods_done`` periods,
+        as one file replaced atomically."""
+        leaves = [np.asarray(x, order="C") for x in jax.tree.leaves(tree)]
+        header = {
+            "format": FORMAT,
+            "identity": self.identity,
+            "periods_done": int(periods_done),
+            "leaves": [{"dtype": x.dtype.str, "shape": list(x.shape)} for x in leaves],
+        }
+        blob = json.dumps(header, sort_keys=True).encode()
+        with self._dir_fd(create=True) as dfd:
+            name, fd = exclusive_file(self.dir, _TMP, dir_fd=dfd)
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    h = hashlib.sha256()
+                    for part in (MAGIC, struct.pack("<Q", len(blob)), blob):
+                        f.write(part)
+                        h.update(part)
+                    for x in leaves:
+                        b = memoryview(x.reshape(-1).view(np.uint8))
+                        f.write(b)
+                        h.update(b)
+                    f.write(h.digest())
+                    f.flush()
+                    os.fsync(f.fileno())
+                os.replace(name, FILE, src_dir_fd=dfd, dst_dir_fd=dfd)
+                with contextlib.suppress(OSError):
+                    os.fsync(dfd)
+            except OSError as e:
+                with contextlib.suppress(OSError):
+                    os.unlink(name, dir_fd=dfd)
+                raise OutputError(
+                    self.path, f"cannot write the checkpoint: {e.strerror or e}"
+                ) from None
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(name, dir_fd=dfd)
+                raise
+
+    # ------------------------------------------------------------------ load
+    def _damaged(self, why: str) -> ScenarioError:
+        return ScenarioError(
+            self.path,
+            f"damaged checkpoint ({why}); remove {self.dir} or run without --resume",
+        )
+
+    def _read(self) -> tuple[dict, bytes]:
+        if (self.dir / "meta.json").exists() and not self.path.exists():
+            raise ScenarioError(
+                self.dir / "meta.json",
+                f"checkpoint format 1 (an older jaxcave), expected {FORMAT}; remove "
+                f"{self.dir} or run without --resume",
+            )
+        try:
+            fd = os.open(self.path, os.O_RDONLY | _NOFOLLOW)
+        except OSError as e:
+            raise ScenarioError(
+                self.path, f"cannot read the checkpoint: {e.strerror}"
+            ) from None
+        with os.fdopen(fd, "rb") as f:
+            raw = f.read()
+        if len(raw) < len(MAGIC) + 8 + 32 or not raw.startswith(MAGIC):
+            raise self._damaged(
+                "empty" if not raw else "not a jaxcave checkpoint, or truncated"
+            )
+        if hashlib.sha256(raw[:-32]).digest() != raw[-32:]:
+            raise self._damaged("checksum mismatch: truncated or altered")
+        (n,) = struct.unpack("<Q", raw[len(MAGIC) : len(MAGIC) + 8])
+        start = len(MAGIC) + 8
+        if n > len(raw) - start - 32:
+            raise self._damaged("header length out of range")
+        try:
+            header = json.loads(raw[start : start + n])
+        except ValueError:
+            raise self._damaged("unreadable header") from None
+        if not isinstance(header, dict):
+            raise self._damaged("unreadable header")
+        return header, raw[start + n : -32]
+
+    def header(self) -> dict:
+        """The checkpoint's header (format, identity, ``periods_done``, the
+        leaves' dtypes and shapes), after checking the file's checksum."""
+        self._refuse_link()
+        return self._read()[0]
+
+    def _check_header(self, header: dict) -> int:
+        if header.get("format") != FORMAT:
+            raise ScenarioError(
+                self.path,
+                f"checkpoint format {header.get('format')!r}, expected {FORMAT}",
+            )
+        ident = header.get("identity")
+        if not isinstance(ident, dict):
+            raise self._damaged("no identity")
         for k, want in self.identity.items():
-            if meta.get(k) != want:
+            if ident.get(k) != want:
                 raise ScenarioError(
-                    meta_path,
+                    self.path,
                     f"--resume: this checkpoint was written by another run ({k} "
-                    f"{_short(meta.get(k))} there, {_short(want)} now); remove "
+                    f"{_short(ident.get(k))} there, {_short(want)} now); remove "
                     f"{self.dir} or run without --resume",
                 )
-        return meta
+        done = header.get("periods_done")
+        P = self.identity.get("periods")
+        if (
+            isinstance(done, bool)
+            or not isinstance(done, int)
+            or done < 1
+            or (P is not None and done > P)
+        ):
+            raise self._damaged(f"periods_done {done!r}, expected 1..{P}")
+        return done
 
-    def load(self, template):
+    def load(self, template, validate=None):
         """Read a checkpoint into the tree structure of ``template``, which also
         gives each leaf's dtype and rank (shapes grow with the periods done).
 
-        Returns ``(tree, periods_done)``. Raises :class:`ScenarioError` when the
-        checkpoint belongs to another run (inputs, seed, replicates, periods) or
-        its arrays do not fit the template."""
-        meta = self._meta()
-        leaves, treedef = jax.tree.flatten(template)
-        got = self._leaves()
-        if len(got) != len(leaves) or any(
-            g.dtype != np.asarray(w).dtype or g.ndim != np.ndim(w)
-            for g, w in zip(got, leaves, strict=False)
-        ):
-            raise ScenarioError(self.dir / "state.npz", _MISMATCH)
-        return jax.tree.unflatten(treedef, got), int(meta["periods_done"])
+        Args:
+            template: a tree of the saved structure.
+            validate: ``validate(tree, periods_done)`` raising ``ValueError`` when
+                the contents are not a state this run can reach (e.g.
+                :func:`check_flow_states`).
 
-    def _leaves(self) -> list:
-        with np.load(self.dir / "state.npz") as z:
-            return [z[f"leaf{i:04d}"] for i in range(len(z.files))]
+        Returns ``(tree, periods_done)``. Raises :class:`ScenarioError` naming the
+        file when the checkpoint is damaged, of another format, of another run
+        (inputs, seed, replicates, periods) or its arrays do not fit."""
+        self._refuse_link()
+        header, payload = self._read()
+        done = self._check_header(header)
+        specs = header.get("leaves")
+        want, treedef = jax.tree.flatten(template)
+        if not isinstance(specs, list) or len(specs) != len(want):
+            raise ScenarioError(self.path, _MISMATCH)
+        got, off = [], 0
+        for spec, w in zip(specs, want, strict=True):
+            try:
+                dt = np.dtype(spec["dtype"])
+                shape = tuple(int(s) for s in spec["shape"])
+            except (TypeError, KeyError, ValueError):
+                raise self._damaged("a leaf without dtype or shape") from None
+            if dt != np.asarray(w).dtype or len(shape) != np.ndim(w) or dt.hasobject:
+                raise ScenarioError(
+                    self.path,
+                    f"{_MISMATCH} (leaf {len(got)}: {dt} {shape}, expected "
+                    f"{np.asarray(w).dtype} of rank {np.ndim(w)})",
+                )
+            if any(s < 0 for s in shape):
+                raise self._damaged(f"negative shape {shape}")
+            nbytes = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            if off + nbytes > len(payload):
+                raise self._damaged("the arrays are shorter than the header says")
+            got.append(np.frombuffer(payload, dt, nbytes // dt.itemsize, off)
+                       .reshape(shape).copy())  # fmt: skip
+            off += nbytes
+        if off != len(payload):
+            raise self._damaged("the arrays are longer than the header says")
+        tree = jax.tree.unflatten(treedef, got)
+        if validate is not None:
+            try:
+                validate(tree, done)
+            except ValueError as e:
+                raise self._damaged(str(e)) from None
+        return tree, done
 
     def remove(self) -> None:
-        shutil.rmtree(self.dir, ignore_errors=True)
+        """Delete the checkpoint file (and this run's temporary files) and the
+        folder when that leaves it empty; nothing else is touched."""
+        if not self.dir.is_dir() or self.dir.is_symlink():
+            return
+        with self._dir_fd(create=False) as dfd:
+            for name in os.listdir(dfd):
+                if name == FILE or name.startswith(_TMP):
+                    with contextlib.suppress(OSError):
+                        os.unlink(name, dir_fd=dfd)
+        with contextlib.suppress(OSError):
+            self.dir.rmdir()
 
 
 _MISMATCH = (
@@ -131,3 +305,102 @@ _MISMATCH = (
 def _short(v) -> str:
     s = json.dumps(v)
     return s if len(s) <= 80 else s[:77] + "..."
+
+
+# ---------------------------------------------------------------------------
+# the contents: a flow state this run can reach
+
+
+def check_flow_states(states, history, initial, periods_done: int, *,
+                      parcels_fixed: bool = True) -> None:  # fmt: skip
+    """Raise ``ValueError`` unless ``states`` (batched, leading axis R) and
+    ``history`` (``(R, periods_done, ...)``) are what a run from ``initial`` (the
+    unbatched :func:`jaxcave.flow.init_state`) can reach after ``periods_done``
+    periods.
+
+    Checks: every shape and dtype; ``period``; grid codes and ranges; solid rock
+    unchanged; parcel conservation (each marker at most once in grid and log
+    together, and together exactly the parcels of ``initial``); the log's
+    drawpoints and periods and its counts per drawpoint against ``emit_count``
+    and the history; voids in flight on VOID cells; every float finite; with
+    ``parcels_fixed`` (flow-only runs), the parcels' properties unchanged.
+    """
+    from ..flow._state import ROCK, VOID
+
+    names = [f for f in type(initial).__dataclass_fields__ if f != "geometry"]
+    lead = np.shape(states.grid)[0]
+    for f in names:
+        a, w = np.asarray(getattr(states, f)), np.asarray(getattr(initial, f))
+        if a.shape != (lead, *w.shape) or a.dtype != w.dtype:
+            raise ValueError(
+                f"state {f}: shape {a.shape} {a.dtype}, expected "
+                f"{(lead, *w.shape)} {w.dtype}"
+            )
+    geo = initial.geometry
+    g0 = np.asarray(initial.grid)
+    markers0 = np.sort(g0[g0 >= 0])
+    N = np.asarray(initial.parcel_material).shape[0]
+    D, L = geo.n_drawpoints, geo.log_capacity
+    for f in ("tonnes", "tonnes_by_material", "cells", "owed"):
+        h = np.asarray(getattr(history, f))
+        if h.shape[:2] != (lead, periods_done):
+            raise ValueError(
+                f"history {f}: shape {h.shape}, expected ({lead}, {periods_done}, ...)"
+            )
+        if h.dtype.kind == "f" and not np.all(np.isfinite(h)):
+            raise ValueError(f"history {f}: not finite")
+    if np.any(np.asarray(history.tonnes) < 0) or np.any(np.asarray(history.cells) < 0):
+        raise ValueError("history: negative tonnes or cells")
+    for r in range(lead):
+        s = jax.tree.map(lambda x, r=r: np.asarray(x)[r], states)
+        where = f"replicate {r}: " if lead > 1 else ""
+        if int(s.period) != periods_done:
+            raise ValueError(f"{where}period {int(s.period)}, expected {periods_done}")
+        for f in ("parcel_density", "parcel_distance", "owed", "ref_tonnes"):
+            if not np.all(np.isfinite(getattr(s, f))):
+                raise ValueError(f"{where}state {f}: not finite")
+        if np.any(s.parcel_distance < 0):
+            raise ValueError(f"{where}state parcel_distance: negative")
+        if parcels_fixed:
+            for f in ("parcel_material", "parcel_density", "parcel_d50",
+                      "parcel_attributes", "dp_cells"):  # fmt: skip
+                if not np.array_equal(
+                    getattr(s, f), np.asarray(getattr(initial, f)), equal_nan=True
+                ):
+                    raise ValueError(f"{where}state {f}: changed")
+        g = s.grid
+        if np.any(g < ROCK) or np.any(g >= N):
+            raise ValueError(f"{where}state grid: codes out of range")
+        if not np.array_equal(g == ROCK, g0 == ROCK):
+            raise ValueError(f"{where}state grid: solid rock changed")
+        n = int(s.log_count)
+        if not 0 <= n <= L:
+            raise ValueError(f"{where}state log_count {n}, expected 0..{L}")
+        logged = s.log_marker[:n]
+        here = np.concatenate([g[g >= 0], logged])
+        if np.any(logged < 0) or not np.array_equal(np.sort(here), markers0):
+            raise ValueError(
+                f"{where}parcels not conserved (grid + extraction log: {here.size} "
+                f"markers, {np.unique(here).size} distinct, expected the "
+                f"{markers0.size} of the block model)"
+            )
+        if np.any(s.log_marker[n:] != -1):
+            raise ValueError(f"{where}state log_marker: entries past log_count")
+        ld, lp = s.log_drawpoint[:n], s.log_period[:n]
+        if np.any((ld < 0) | (ld >= D)) or np.any((lp < 0) | (lp >= periods_done)):
+            raise ValueError(f"{where}state log: drawpoint or period out of range")
+        emitted = np.bincount(ld, minlength=D)
+        if not np.array_equal(emitted, s.emit_count):
+            raise ValueError(f"{where}state emit_count: does not match the log")
+        cells = np.asarray(history.cells)[r].sum(axis=0)
+        if not np.array_equal(cells, s.emit_count):
+            raise ValueError(f"{where}history cells: do not match the log")
+        act = s.slot_active
+        pos = s.slot_pos[act]
+        if np.any((pos < 0) | (pos >= g.size)) or np.any(g[pos] != VOID):
+            raise ValueError(f"{where}state voids in flight: not on void cells")
+        if int(np.sum(g == VOID)) != int(act.sum()):
+            raise ValueError(f"{where}state grid: voids without a slot")
+        d50 = s.parcel_d50[g[g >= 0]]
+        if not np.all(np.isfinite(d50) & (d50 > 0)):
+            raise ValueError(f"{where}state parcel_d50: not finite and > 0")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import flow, io
-from ..io._block_model import MASSFLOW_NUMERIC
+from ..io._block_model import DENSITY_RANGE_KG_M3, MASSFLOW_NUMERIC
 from ._footprints import drawpoint_footprints
 from ._scenario import Scenario, ScenarioError
 
@@ -118,8 +118,11 @@ def _materials(table, scenario):
             field=col,
             value=float(values[bad][0]),
         )
-    ids = values.astype(np.int32)
-    return col, ids, tuple(str(i) for i in range(int(ids.max()) + 1))
+    # ids are labels (9999, 2e9 ...): dense ids 0..M-1 in the order of the
+    # labels, which the report keeps
+    uniq, dense = np.unique(values, return_inverse=True)
+    labels = tuple(str(int(u)) for u in uniq)
+    return col, dense.reshape(values.shape).astype(np.int32), labels
 
 
 def _cave_mask(scenario: Scenario, table: io.BlockModelTable):
@@ -188,9 +191,25 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     else:
         d50 = np.full(table.shape, scenario.d50_m)
 
+    if "density_kg_m3" in table.attributes and scenario.density_kg_m3 is not None:
+        raise ScenarioError(
+            scenario.path,
+            f"{Path(table.path).name} has a density column; the block model's "
+            "densities and this value cannot both be used: remove one",
+            field="block_model.density_kg_m3",
+            value=scenario.density_kg_m3,
+        )
     if "density_kg_m3" in table.attributes:
         density = np.asarray(table.attributes["density_kg_m3"], float)
     elif scenario.density_kg_m3 is not None:
+        lo, hi = DENSITY_RANGE_KG_M3
+        if not lo <= scenario.density_kg_m3 <= hi:
+            raise ScenarioError(
+                scenario.path,
+                f"expected a density in [{lo:g}, {hi:g}] kg/m^3",
+                field="block_model.density_kg_m3",
+                value=scenario.density_kg_m3,
+            )
         density = np.full(table.shape, scenario.density_kg_m3)
     else:
         raise ScenarioError(

@@ -1,10 +1,12 @@
 """Run a scenario and write its outputs, all or nothing.
 
-Outputs are written into a hidden sibling folder ``.NAME.partial-XXXX`` and renamed
-to ``NAME`` only when every file is there, ``summary.json`` last; a failed or killed
-run therefore never leaves a folder that looks complete. An existing output folder is
-replaced only when it is empty or holds an earlier jaxcave run (its
-``summary.json`` says ``"jaxcave_run": true``).
+Outputs follow the one output contract of :class:`jaxcave._fs.OutputFolder`: the
+target is locked for the whole run and vetted before the simulation, everything is
+written into a hidden sibling ``.NAME.partial-XXXX`` and renamed to ``NAME`` when
+complete (the manifest ``.jaxcave-manifest.json`` last). An existing folder is
+replaced only when it is empty or holds exactly the files an earlier jaxcave run
+recorded in its manifest; anything else is refused, or moved aside with ``force``.
+A file jaxcave did not write is never deleted.
 """
 
 from __future__ import annotations
@@ -13,9 +15,7 @@ import dataclasses
 import hashlib
 import json
 import platform
-import shutil
 import sys
-import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
@@ -26,8 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import flow
+from .._fs import OutputError, OutputFolder
 from ..io import write_csv, write_netcdf, write_vti
-from ._checkpoint import Checkpoint
+from ._checkpoint import Checkpoint, check_flow_states
 from ._inputs import FlowInputs, build_inputs
 from ._report import ensemble_report_columns, report_columns
 from ._scenario import Scenario, ScenarioError, load_scenario
@@ -54,6 +55,18 @@ FIELD_UNITS = {
 }
 REPLICATE_REPORT = "drawpoint_report_replicates.csv"
 SUMMARY = "summary.json"
+SEED_MAX = 2**63 - 1  # jax.random.key takes a signed 64-bit integer
+
+
+def _count(v, name: str, lo: int, hi: int | None = None) -> int:
+    """An integer option in ``[lo, hi]`` (bools and floats refused)."""
+    if isinstance(v, bool) or not isinstance(v, int | np.integer):
+        raise ValueError(f"{name}: expected an integer, got {v!r}")
+    v = int(v)
+    if v < lo or (hi is not None and v > hi):
+        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ValueError(f"{name}: expected an integer {rng}, got {v}")
+    return v
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -121,12 +134,8 @@ def simulate_scenario(
             uninterrupted run).
     """
     sc = inputs.scenario
-    R = sc.replicates if replicates is None else int(replicates)
-    seed = sc.seed if seed is None else int(seed)
-    if R < 1:
-        raise ValueError(f"replicates: expected an integer >= 1, got {R}")
-    if seed < 0:
-        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
+    R = sc.replicates if replicates is None else _count(replicates, "replicates", 1)
+    seed = sc.seed if seed is None else _count(seed, "seed", 0, SEED_MAX)
     key = jax.random.key(seed)
     t0 = time.perf_counter()
     args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
@@ -170,7 +179,10 @@ def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
             raise ScenarioError(
                 ckpt.dir, "--resume: no checkpoint of this output folder to resume"
             )
-        (states, history), done = ckpt.load((states, history))
+        (states, history), done = ckpt.load(
+            (states, history),
+            validate=lambda t, d: check_flow_states(t[0], t[1], st0, d),
+        )
         states = jax.tree.map(jnp.asarray, states)
     while done < P:
         stop = min(P, done + ckpt.every)
@@ -229,7 +241,15 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
             stress=c.stress, fragmentation=c.fragmentation, probes=kw["probes"],
             period_days=days[:1], state=big, progress=False,
         )  # fmt: skip
-        runs, done = ckpt.load([template] * R)
+        fixed = c.fragmentation is None  # only fragmentation changes parcels
+
+        def check(runs, d):
+            for r in runs:
+                st = jax.tree.map(lambda x: np.asarray(x)[None], r.state)
+                h = jax.tree.map(lambda x: np.asarray(x)[None], r.history)
+                check_flow_states(st, h, big, d, parcels_fixed=fixed)
+
+        runs, done = ckpt.load([template] * R, validate=check)
     while done < P:
         stop = min(P, done + ckpt.every)
         runs = simulate_coupled_ensemble(
@@ -416,70 +436,72 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def _check_target(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise ScenarioError(out, "--out exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        try:
-            ours = json.loads((out / SUMMARY).read_text()).get("jaxcave_run") is True
-        except (OSError, ValueError, AttributeError):
-            ours = False
-        if not ours:
-            raise ScenarioError(
-                out,
-                "--out exists, is not empty and holds no earlier jaxcave run "
-                "(summary.json); choose another folder",
-            )
-
-
 def write_outputs(
-    result: RunResult, out: str | Path, *, timings: dict | None = None
+    result: RunResult,
+    out: str | Path,
+    *,
+    timings: dict | None = None,
+    force: bool = False,
+    folder: OutputFolder | None = None,
 ) -> Path:
     """Write the report(s), figures, fields and summary into ``out`` atomically.
+
+    Args:
+        result: the simulation (:func:`simulate_scenario`).
+        out: the output folder: absent, empty or an unchanged earlier jaxcave
+            output (else :class:`jaxcave._fs.OutputError`, unless ``force`` moves
+            it aside to ``OUT.replaced-TIMESTAMP``).
+        timings: extra timings for ``summary.json`` (s).
+        force: see ``out``.
+        folder: an :class:`jaxcave._fs.OutputFolder` already open on ``out``
+            (:func:`run` opens it before the simulation).
 
     Returns:
         The output folder. Files: ``drawpoint_report.csv`` (ensemble: means and
         percentiles, plus ``drawpoint_report_replicates.csv``), ``figures/*.png``,
-        ``fields/blocks.nc`` (netCDF), ``fields/blocks.vti`` (VTK) and
-        ``summary.json`` (written last).
+        ``fields/blocks.nc`` (netCDF), ``fields/blocks.vti`` (VTK),
+        ``summary.json`` and the manifest ``.jaxcave-manifest.json`` (last).
     """
+    if folder is None:
+        with OutputFolder(out, force=force) as f:
+            return write_outputs(result, out, timings=timings, folder=f)
     inp, sc = result.inputs, result.inputs.scenario
-    out = Path(out).resolve()
-    _check_target(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    stage = folder.stage
     notes = []
-    try:
-        files = []
-        R = result.replicates
-        frag = result.frag_report
-        cols = report_columns(inp, result.history, replicate_column=R > 1, frag=frag)
-        if R == 1:
-            files.append(write_csv(stage / REPORT, cols))
-        else:
-            files.append(write_csv(stage / REPLICATE_REPORT, cols))
-            ens = ensemble_report_columns(
-                inp, result.history, sc.percentiles, frag=frag
-            )
-            files.append(write_csv(stage / REPORT, ens))
-        fields = run_fields(result) if (sc.figures or sc.fields) else None
-        if sc.figures:
-            from ._figures import write_figures
+    files = []
+    R = result.replicates
+    frag = result.frag_report
+    cols = report_columns(inp, result.history, replicate_column=R > 1, frag=frag)
+    if R == 1:
+        with folder.writing(REPORT) as p:
+            files.append(write_csv(p, cols))
+    else:
+        with folder.writing(REPLICATE_REPORT) as p:
+            files.append(write_csv(p, cols))
+        ens = ensemble_report_columns(inp, result.history, sc.percentiles, frag=frag)
+        with folder.writing(REPORT) as p:
+            files.append(write_csv(p, ens))
+    fields = run_fields(result) if (sc.figures or sc.fields) else None
+    if sc.figures:
+        from ._figures import write_figures
 
-            P, D = inp.schedule.shape
-            bands = {
-                k: np.asarray(cols[k], float).reshape(R, P, D)
-                for k in ("cum_tonnes", "cum_dilution_pct")
-            }
-            bands["percentiles"] = sc.percentiles
-            probes = None if result.stress is None else result.stress["probes"]
-            files += write_figures(inp, fields, bands, stage / "figures", probes=probes)
-        if sc.fields:
-            (stage / "fields").mkdir()
+        P, D = inp.schedule.shape
+        bands = {
+            k: np.asarray(cols[k], float).reshape(R, P, D)
+            for k in ("cum_tonnes", "cum_dilution_pct")
+        }
+        bands["percentiles"] = sc.percentiles
+        probes = None if result.stress is None else result.stress["probes"]
+        with folder.writing("figures") as p:
+            files += write_figures(inp, fields, bands, p, probes=probes)
+    if sc.fields:
+        with folder.writing("fields") as p:
+            p.mkdir()
+        with folder.writing("fields/blocks.nc") as p:
             files.append(
                 write_netcdf(
-                    stage / "fields" / "blocks.nc",
+                    p,
                     fields,
                     origin_m=inp.table.origin_m,
                     cell_size_m=inp.table.cell_size_m,
@@ -490,89 +512,93 @@ def write_outputs(
                     },
                 )
             )
-            try:
+        try:
+            with folder.writing("fields/blocks.vti") as p:
                 files.append(
                     write_vti(
-                        stage / "fields" / "blocks.vti",
+                        p,
                         fields,
                         origin_m=inp.table.origin_m,
                         cell_size_m=inp.table.cell_size_m,
                     )
                 )
-            except ImportError as e:
-                notes.append(f"3D fields not written: {e}")
-        if sc.coupling is not None:
-            notes.append(coupling_note(sc))
-        timing = dict(timings or {})
-        timing["simulate_s"] = result.seconds
-        if result.coupled_timings is not None:
-            timing["coupled_s"] = result.coupled_timings
-        timing["write_s"] = time.perf_counter() - t0
-        summary = {
-            "jaxcave_run": True,
-            "complete": True,
-            "scenario": sc.name,
-            "command": sys.argv,
-            "inputs": {
-                role: {"path": str(p), "sha256": _sha256(p)}
-                for role, p in sc.input_files().items()
+        except ImportError as e:
+            notes.append(f"3D fields not written: {e}")
+    if sc.coupling is not None:
+        notes.append(coupling_note(sc))
+    timing = dict(timings or {})
+    timing["simulate_s"] = result.seconds
+    if result.coupled_timings is not None:
+        timing["coupled_s"] = result.coupled_timings
+    timing["write_s"] = time.perf_counter() - t0
+    summary = {
+        "jaxcave_run": True,
+        "complete": True,
+        "scenario": sc.name,
+        "command": sys.argv,
+        "inputs": {
+            role: {"path": str(p), "sha256": _sha256(p)}
+            for role, p in sc.input_files().items()
+        },
+        "grid": {
+            "shape": list(inp.block_model.shape),
+            "cell_size_m": inp.table.cell_size_m,
+            "origin_m": list(inp.table.origin_m),
+        },
+        "materials": list(inp.material_labels),
+        "diluent": list(sc.diluent),
+        "grades": list(inp.grade_names),
+        "drawpoints": list(inp.drawpoints.names),
+        "footprints": {
+            "footprint_m": None if sc.footprint_m is None else list(sc.footprint_m),
+            "drawbells": sc.drawbells,
+            "cells": {
+                name: [list(c) for c in fp]
+                for name, fp in zip(
+                    inp.drawpoints.names, inp.drawpoints.cells, strict=True
+                )
             },
-            "grid": {
-                "shape": list(inp.block_model.shape),
-                "cell_size_m": inp.table.cell_size_m,
-                "origin_m": list(inp.table.origin_m),
-            },
-            "materials": list(inp.material_labels),
-            "diluent": list(sc.diluent),
-            "grades": list(inp.grade_names),
-            "drawpoints": list(inp.drawpoints.names),
-            "footprints": {
-                "footprint_m": None if sc.footprint_m is None else list(sc.footprint_m),
-                "drawbells": sc.drawbells,
-                "cells": {
-                    name: [list(c) for c in fp]
-                    for name, fp in zip(
-                        inp.drawpoints.names, inp.drawpoints.cells, strict=True
-                    )
-                },
-            },
-            "periods": list(inp.periods),
-            "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
-            "replicates": R,
-            "seed": result.seed,
-            "key": f"jax.random.key({result.seed})"
-            + ("" if R == 1 else f", split into {R}"),
-            "percentiles": list(sc.percentiles),
-            "coupling": (
-                sc.coupling if inp.coupling is None else inp.coupling.parameters
+        },
+        "periods": list(inp.periods),
+        "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
+        "replicates": R,
+        "seed": result.seed,
+        "key": f"jax.random.key({result.seed})"
+        + ("" if R == 1 else f", split into {R}"),
+        "percentiles": list(sc.percentiles),
+        "coupling": (sc.coupling if inp.coupling is None else inp.coupling.parameters),
+        "totals_t": {
+            "scheduled": float(inp.schedule.sum()),
+            "drawn_mean": float(
+                np.asarray(result.history.tonnes).sum(axis=(1, 2)).mean()
             ),
-            "totals_t": {
-                "scheduled": float(inp.schedule.sum()),
-                "drawn_mean": float(
-                    np.asarray(result.history.tonnes).sum(axis=(1, 2)).mean()
-                ),
-            },
-            "files": sorted(str(p.relative_to(stage)) for p in files),
-            "notes": notes,
-            "versions": _versions(),
-            "device": str(jax.devices()[0]),
-            # replicates are sharded over these (flow-only ensembles)
-            "n_devices": jax.device_count(),
-            "x64": bool(jax.config.jax_enable_x64),
-            "timings_s": timing,
-        }
-        (stage / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{stage.name.rsplit('-', 1)[-1]}")
-            out.rename(old)
-            stage.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            stage.rename(out)
-    finally:
-        if stage.exists():
-            shutil.rmtree(stage, ignore_errors=True)
-    return out
+        },
+        "files": sorted(str(p.relative_to(stage)) for p in files),
+        "notes": notes,
+        "versions": _versions(),
+        "device": str(jax.devices()[0]),
+        # replicates are sharded over these (flow-only ensembles)
+        "n_devices": jax.device_count(),
+        "x64": bool(jax.config.jax_enable_x64),
+        "timings_s": timing,
+    }
+    with folder.writing(SUMMARY) as p:
+        p.write_text(json.dumps(summary, indent=2) + "\n")
+    return folder.commit()
+
+
+def _refuse_inputs_inside(sc: Scenario, out: Path) -> None:
+    """An output folder that holds the scenario's own inputs is never replaced
+    (nor moved aside), whatever ``force`` says."""
+    t = Path(out).absolute().resolve()
+    for role, p in sc.input_files().items():
+        q = Path(p).resolve()
+        if q == t or t in q.parents:
+            raise OutputError(
+                out,
+                f"--out holds the scenario's input {role} ({q.name}); choose "
+                "another output folder",
+            )
 
 
 def run(
@@ -585,41 +611,49 @@ def run(
     workers: int | None = None,
     checkpoint_every: int | None = None,
     resume: bool = False,
+    force: bool = False,
 ) -> Path:
     """Load, check, simulate and write a scenario: the ``jaxcave run`` command.
 
-    Every input is read and checked (and the output folder vetted) before the
-    simulation starts. With ``checkpoint_every`` (periods), a flow-only run saves
-    its states to ``.OUT.checkpoint/`` after every chunk; ``resume`` continues
-    from there (bit for bit the uninterrupted run). The checkpoint is removed once
-    the outputs are complete. Returns the output folder.
+    Every input is read and checked, and the output folder locked, vetted and
+    staged (:class:`jaxcave._fs.OutputFolder`), before the simulation starts. With
+    ``checkpoint_every`` (periods), the run saves its states to
+    ``.OUT.checkpoint/`` after every chunk; ``resume`` continues from there (bit
+    for bit the uninterrupted run). The checkpoint is removed once the outputs
+    are complete. ``force`` moves an output folder that is not an unchanged
+    earlier jaxcave output aside instead of refusing it. Returns the output
+    folder.
     """
     t0 = time.perf_counter()
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     inputs = build_inputs(sc)
-    _check_target(Path(out).resolve())
-    t_read = time.perf_counter() - t0
-    ckpt = None
-    if checkpoint_every is not None or resume:
-        R = sc.replicates if replicates is None else int(replicates)
-        identity = {
-            "inputs": {r: _sha256(p) for r, p in sc.input_files().items()},
-            "seed": sc.seed if seed is None else int(seed),
-            "replicates": R,
-            "periods": len(inputs.periods),
-        }
-        every = len(inputs.periods) if checkpoint_every is None else checkpoint_every
-        ckpt = Checkpoint(out, every, identity)
-    result = simulate_scenario(
-        inputs,
-        replicates=replicates,
-        seed=seed,
-        progress=progress,
-        workers=workers,
-        checkpoint=ckpt,
-        resume=resume,
-    )
-    path = write_outputs(result, out, timings={"read_s": t_read})
-    if ckpt is not None:
-        ckpt.remove()  # the outputs are complete
+    _refuse_inputs_inside(sc, Path(out))
+    R = sc.replicates if replicates is None else _count(replicates, "replicates", 1)
+    seed = sc.seed if seed is None else _count(seed, "seed", 0, SEED_MAX)
+    with OutputFolder(out, force=force) as folder:
+        t_read = time.perf_counter() - t0
+        ckpt = None
+        if checkpoint_every is not None or resume:
+            identity = {
+                "inputs": {r: _sha256(p) for r, p in sc.input_files().items()},
+                "seed": seed,
+                "replicates": R,
+                "periods": len(inputs.periods),
+            }
+            every = (
+                len(inputs.periods) if checkpoint_every is None else checkpoint_every
+            )
+            ckpt = Checkpoint(out, every, identity)
+        result = simulate_scenario(
+            inputs,
+            replicates=R,
+            seed=seed,
+            progress=progress,
+            workers=workers,
+            checkpoint=ckpt,
+            resume=resume,
+        )
+        path = write_outputs(result, out, timings={"read_s": t_read}, folder=folder)
+        if ckpt is not None:
+            ckpt.remove()  # the outputs are complete
     return path

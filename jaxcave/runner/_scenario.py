@@ -234,7 +234,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a BOM, as in the CSVs
     except OSError as e:
         raise ScenarioError(
             path, f"cannot read the scenario file ({e.strerror})"

@@ -29,6 +29,7 @@ the full grid.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 
@@ -312,6 +313,7 @@ def run_mine_scale(
     progress: bool | None = False,
     verbose: bool = True,
     workers: int | None = None,
+    force: bool = False,
 ) -> dict:
     """The El Salvador-like scenario with stress and fragmentation coupled, as an
     ensemble of ``replicates`` keys; writes tables and figures to ``out_dir``.
@@ -329,28 +331,39 @@ def run_mine_scale(
         verbose: print the summary table.
         workers: replicates run at once in host threads (default: the CPU cores;
             :func:`jaxcave.coupled.simulate_coupled_ensemble`).
+        force: ``out_dir`` follows the output contract of
+            :class:`jaxcave._fs.OutputFolder` (locked, written whole or not at
+            all, an existing folder replaced only when it is an unchanged jaxcave
+            output); ``force`` moves any other existing folder aside.
 
     Returns:
         A dict with the summary numbers, the paths written and the run time.
     """
     import warnings
 
-    with warnings.catch_warnings():
+    from .._fs import OutputFolder
+
+    with OutputFolder(out_dir, force=force) as folder, warnings.catch_warnings():
         # NaN-aware statistics over drawpoints that have not opened yet
         warnings.filterwarnings(
             "ignore", "(Mean of empty slice|All-NaN slice)", RuntimeWarning
         )
-        return _run_mine_scale(
-            scale,
-            replicates,
-            key,
-            out_dir,
-            periods,
-            compare_uncoupled,
-            progress,
-            verbose,
-            workers,
-        )
+        with folder.writing(""):
+            summary = _run_mine_scale(
+                scale,
+                replicates,
+                key,
+                folder.stage,
+                periods,
+                compare_uncoupled,
+                progress,
+                verbose,
+                workers,
+            )
+        out = folder.commit()
+    # the files were written in the stage: name them at the target
+    summary["paths"] = {k: str(out / Path(v).name) for k, v in summary["paths"].items()}
+    return summary
 
 
 def _run_mine_scale(
