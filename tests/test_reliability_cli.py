@@ -461,3 +461,106 @@ def test_intact_checkpoint_resumes(interrupted, tmp_path, capsys):
                    "1", "--checkpoint-every", "2", "--resume")  # fmt: skip
     assert rc == 0, err
     assert not checkpoint_dir(out).exists()
+
+
+# ------------------------------------- one output contract for every command
+
+
+def _bccm_data(tmp_path):
+    from test_comminution_lab_tests import _rows, _synthetic, _write
+
+    sizes, feed, p, pred = _synthetic("B")
+    return _write(tmp_path / "b.csv", _rows("B", sizes, feed, p, pred))
+
+
+# the command line, and the function doing the work (which must not run when the
+# target is refused)
+COMMANDS = {
+    "run": (lambda tp, sc: ["run", sc, "--no-progress"],
+            "jaxcave.runner._run.simulate_scenario"),
+    "demo": (lambda tp, sc: ["demo", "--no-progress"],
+             "jaxcave.runner._run.simulate_scenario"),
+    "mine-scale": (lambda tp, sc: ["mine-scale"],
+                   "jaxcave.scenarios._el_salvador._run_mine_scale"),
+    "calibrate stress": (lambda tp, sc: ["calibrate", "stress"],
+                         "jaxcave.stress.calibrate_static_models"),
+    "calibrate bccm": (lambda tp, sc: ["calibrate", "bccm", "--data", _bccm_data(tp)],
+                       "jaxcave.comminution.compare_bccm_models"),
+    "calibrate travel": (lambda tp, sc: ["calibrate", "travel"],
+                         "jaxcave.comminution.fit_r50"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_every_command_refuses_a_foreign_or_locked_folder_before_working(
+    quiet_demo, tmp_path, capsys, monkeypatch, command
+):
+    argv, work = COMMANDS[command]
+
+    def boom(*a, **k):
+        raise AssertionError(f"{command} worked although its target was refused")
+
+    monkeypatch.setattr(work, boom)
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "keep").write_text("mine")
+    rc, err = _run(capsys, *argv(tmp_path, quiet_demo), "--out", d)
+    assert rc == 2
+    line = _one_line(err)
+    assert str(d) in line and "not an unchanged jaxcave output" in line
+    assert sorted(p.name for p in d.iterdir()) == ["keep"]
+    # a locked target: refused naming the lock
+    out = tmp_path / "o"
+    with OutputFolder(out):
+        rc, err = _run(capsys, *argv(tmp_path, quiet_demo), "--out", out)
+    assert rc == 2 and str(lock_path(out)) in _one_line(err)
+    assert not out.exists()
+
+
+def test_calibrate_output_is_atomic_replaceable_and_forceable(tmp_path, capsys):
+    out = tmp_path / "cal"
+    argv = ("calibrate", "travel", "--out", out)
+    assert _run(capsys, *argv)[0] == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        MANIFEST,
+        "travel_r50_calibration.csv",
+    ]
+    assert _run(capsys, *argv)[0] == 0  # its own unchanged output: replaced
+    (out / "mine.txt").write_text("x")
+    assert _run(capsys, *argv)[0] == 2
+    rc, err = _run(capsys, *argv, "--force")
+    assert rc == 0 and "moved the earlier contents" in err
+    (aside,) = [p for p in tmp_path.iterdir() if ".replaced-" in p.name]
+    assert (aside / "mine.txt").read_text() == "x"
+
+
+def test_mine_scale_writes_through_the_contract(tmp_path, monkeypatch):
+    from jaxcave import scenarios
+
+    seen = {}
+
+    def fake(scale, replicates, key, out_dir, *rest):
+        seen["dir"] = Path(out_dir)
+        assert Path(out_dir).name.startswith(".ms.partial-")  # the stage
+        (Path(out_dir) / "dilution.csv").write_text("a\n1\n")
+        return {"paths": {"dilution": str(Path(out_dir) / "dilution.csv")}}
+
+    monkeypatch.setattr("jaxcave.scenarios._el_salvador._run_mine_scale", fake)
+    out = tmp_path / "ms"
+    s = scenarios.run_mine_scale(out_dir=out, verbose=False)
+    assert s["paths"]["dilution"] == str(out / "dilution.csv")
+    assert (out / "dilution.csv").read_text() == "a\n1\n" and (out / MANIFEST).exists()
+    assert not seen["dir"].exists()
+    s = scenarios.run_mine_scale(out_dir=out, verbose=False)  # replaced: ours
+
+
+@pytest.mark.slow
+def test_mine_scale_small_run_end_to_end(tmp_path):
+    from jaxcave.scenarios import run_mine_scale
+
+    out = tmp_path / "ms"
+    s = run_mine_scale(scale=0.1, replicates=1, periods=2, compare_uncoupled=False,
+                       verbose=False, out_dir=out, workers=1)  # fmt: skip
+    man = json.loads((out / MANIFEST).read_text())
+    assert {Path(p).name for p in s["paths"].values()} == set(man["files"])
+    assert _siblings(out) == ["ms"]

@@ -8,9 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .._validate import check
 from ._breakage import AbstractBreakage, NonNormalizedBreakage
 from ._plug_flow import AbstractPlugFlowSolver, Expm, pan_as_sink, rate_matrix
-from ._psd import PSD, _is_concrete, check_sizes
+from ._psd import PSD, _is_concrete, check_fractions, check_sizes
 from ._selection import SelectionFunction
 
 
@@ -69,10 +70,23 @@ class BCCM(eqx.Module):
         check_sizes(sizes)
         sizes = jnp.asarray(sizes)
         tau_day = check_residence_time(tau_day)
+        sigma_v_MPa = check(
+            sigma_v_MPa, lambda v: ~((v >= 0) & (v < float("inf"))), "sigma_v_MPa",
+            "a finite compressive stress >= 0 (MPa)",
+        )  # fmt: skip
+        feed_fractions = check_fractions(
+            feed_fractions, sizes.shape[0], "feed_fractions"
+        )
         S = self.rates(sizes, sigma_v_MPa)
         b = self.breakage.matrix(sizes)
         m0 = jnp.asarray(feed_fractions, sizes.dtype)
-        return solver(S, b, m0, jnp.asarray(tau_day, sizes.dtype))
+        m = solver(S, b, m0, jnp.asarray(tau_day, sizes.dtype))
+        # e.g. rate x time beyond the solver's range: an error, not NaN fractions
+        return check(
+            m, lambda v: ~(abs(v) < float("inf")), "BCCM.fractions",
+            "a finite solution at this sigma_v_MPa and tau_day (beyond the "
+            "solver's range: Expm(max_squarings=...) larger)",
+        )  # fmt: skip
 
     def __call__(
         self,

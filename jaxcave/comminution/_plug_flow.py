@@ -65,12 +65,24 @@ class AbstractPlugFlowSolver(eqx.Module):
 
 
 class Expm(AbstractPlugFlowSolver):
-    """``m(tau) = expm(K tau) m0`` (JAX's Pade scaling-and-squaring expm)."""
+    """``m(tau) = expm(K tau) m0`` (JAX's Pade scaling-and-squaring expm).
+
+    Attributes:
+        max_squarings: the most squarings the scaling may need (static): the
+            solution is defined up to ``|K tau|_1`` of about ``5.4 * 2^max_squarings``
+            (24: about 9e7, e.g. rates of 64 /day for 1e6 days; JAX's default of
+            16 gave NaN from about 3.5e5, i.e. 30 MPa for 1e4 days). Beyond it the
+            result is NaN, which :meth:`BCCM.fractions` reports as an error. Under
+            ``vmap`` every squaring is computed, so a larger value costs time.
+    """
+
+    max_squarings: int = eqx.field(static=True, default=24)
 
     def __call__(self, S, b, m0, tau):
         K = rate_matrix(S, b)
         tau = jnp.asarray(tau, K.dtype)
-        return jax.scipy.linalg.expm(K * tau) @ jnp.asarray(m0, K.dtype)
+        E = jax.scipy.linalg.expm(K * tau, max_squarings=self.max_squarings)
+        return E @ jnp.asarray(m0, K.dtype)
 
 
 def reid_coefficients(S: Array, b: Array, m0: Array) -> Array:

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._validate import is_concrete as _is_concrete
+from .._validate import check as _check, is_concrete as _is_concrete
 
 #: Tolerance on ``sum(fractions) == 1`` and on negative fractions (mass fraction).
 FRACTION_TOL = 1e-6
@@ -62,6 +62,37 @@ def _check_fractions(fractions, n: int) -> None:
         raise ValueError(
             f"fractions must sum to 1 within {FRACTION_TOL:g}, got {f.sum():.9g}"
         )
+
+
+def check_fractions(fractions, n: int, name: str = "fractions"):
+    """Retained fractions ``(n,)``: finite, >= 0 and summing to 1 (within
+    ``FRACTION_TOL``). Eager for concrete values, ``equinox.error_if`` under jit
+    (use the returned value)."""
+    if np.shape(fractions) != (n,):
+        raise ValueError(
+            f"{name} must have shape ({n},) like sizes, got {np.shape(fractions)}"
+        )
+    f = _check(fractions, lambda v: ~(v >= -FRACTION_TOL) | ~(v < float("inf")),
+               name, "finite retained fractions >= 0")  # fmt: skip
+    return _check(
+        f, lambda v: ~(abs(v.sum() - 1.0) <= FRACTION_TOL), name,
+        f"retained fractions summing to 1 within {FRACTION_TOL:g}",
+    )  # fmt: skip
+
+
+def check_passing(passing, name: str = "passing"):
+    """Cumulative passing (top sieve first): finite, in [0, 1], non-increasing
+    as the size decreases. Eager, or ``equinox.error_if`` under jit."""
+    p = _check(
+        passing, lambda v: ~((v >= -FRACTION_TOL) & (v <= 1 + FRACTION_TOL)), name,
+        "finite passing fractions in [0, 1]",
+    )  # fmt: skip
+    if np.ndim(passing) != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {np.shape(passing)}")
+    return _check(
+        p, lambda v: (v[1:] - v[:-1] > FRACTION_TOL).any(), name,
+        "passing that does not increase as the size decreases (top sieve first)",
+    )  # fmt: skip
 
 
 class PSD(eqx.Module):
@@ -131,8 +162,10 @@ def passing_to_fractions(passing: ArrayLike) -> Array:
     """Cumulative passing at each sieve (top first) -> retained fractions.
 
     The mass above the top sieve, ``1 - passing[0]``, is lumped into interval 1.
+    ``passing`` must lie in [0, 1] and not increase as the size decreases
+    (:func:`check_passing`), so that every fraction is >= 0.
     """
-    p = jnp.asarray(passing)
+    p = jnp.asarray(check_passing(passing))
     return jnp.concatenate([(1.0 - p[1:2]).astype(p.dtype), p[1:-1] - p[2:], p[-1:]])
 
 
@@ -146,13 +179,16 @@ def percentile(sizes: ArrayLike, passing: ArrayLike, p: ArrayLike) -> Array:
     Args:
         sizes: ``(n,)`` sieve sizes, mm, decreasing.
         passing: ``(n,)`` cumulative passing at those sizes, non-increasing.
-        p: passing fraction(s) in (0, 1], any shape.
+        p: passing fraction(s) in (0, 1], any shape (1.5 is refused, not
+            extrapolated; ``psd.d(50)`` takes percent).
 
     Returns:
         ``d_p`` in mm, shape of ``p``.
     """
     sizes = jnp.asarray(sizes)
     passing = jnp.asarray(passing, sizes.dtype)
+    p = _check(p, lambda v: ~((v > 0) & (v <= 1)), "p",
+               "a passing fraction in (0, 1]")  # fmt: skip
     p = jnp.asarray(p, sizes.dtype)
     # ascending order for searching
     xp = passing[::-1]

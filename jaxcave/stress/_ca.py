@@ -296,10 +296,11 @@ def _ca_stress(
     E = jnp.asarray(params.E, dtype)
     E = eqx.error_if(E, (E < 0) | (E > 1) | jnp.isnan(E), "ca_stress: E outside [0, 1]")
     mu_s = jnp.asarray(params.mu_s, dtype)
+    mu_s = eqx.error_if(mu_s, ~jnp.isfinite(mu_s), "ca_stress: mu_s not finite")
     sigma_s = eqx.error_if(
         jnp.asarray(params.sigma_s, dtype),
-        params.sigma_s < 0,
-        "ca_stress: sigma_s < 0",
+        ~(params.sigma_s >= 0) | ~jnp.isfinite(params.sigma_s),
+        "ca_stress: sigma_s not finite and >= 0",
     )
     weight = grid.cell_weight_N(g)
     weight = eqx.error_if(
