@@ -65,4 +65,5 @@ nav:
   - Calibration: calibration.md
   - Data: data.md
   - Input formats: formats.md
+  - Reliability: reliability.md
   - API reference: api.md

@@ -38,7 +38,9 @@ import json
 import os
 import secrets
 import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -298,6 +300,18 @@ def _user_error(path: Path, e: OSError, doing: str) -> OutputError:
     return OutputError(path, f"{doing}: {why}")
 
 
+@contextlib.contextmanager
+def _signals_held():
+    main = threading.current_thread() is threading.main_thread()
+    sigs = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs) if main else None
+    try:
+        yield
+    finally:
+        if old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class OutputFolder:
     """The one output contract of every command that writes a folder.
 
@@ -421,7 +435,15 @@ class OutputFolder:
             ) from None
 
     def commit(self) -> Path:
-        """Write the manifest, move the stage into place; returns the target."""
+        """Write the manifest, move the stage into place; returns the target.
+
+        Ctrl-C and SIGTERM are held back while the folders are renamed (they take
+        effect right after), so an interruption never leaves the target missing
+        between the two renames."""
+        with _signals_held():
+            return self._commit()
+
+    def _commit(self) -> Path:
         assert self.stage is not None and not self._committed
         t = self.target
         (self.stage / PARTIAL_MARKER).unlink()

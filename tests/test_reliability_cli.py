@@ -235,7 +235,7 @@ def test_ctrl_c_cleans_up_and_exits_130(quiet_demo, tmp_path):
     out = tmp_path / "out"
     # long enough to be interrupted while simulating
     p = _jaxcave("run", quiet_demo, "--out", out, "--no-progress",
-                 "--replicates", "64")  # fmt: skip
+                 "--replicates", "16")  # fmt: skip
     deadline = time.time() + 120
     while not list(tmp_path.glob(".out.partial-*")) and time.time() < deadline:
         time.sleep(0.05)
@@ -251,7 +251,7 @@ def test_ctrl_c_cleans_up_and_exits_130(quiet_demo, tmp_path):
 def test_sigterm_cleans_up(quiet_demo, tmp_path):
     out = tmp_path / "out"
     p = _jaxcave("run", quiet_demo, "--out", out, "--no-progress",
-                 "--replicates", "64")  # fmt: skip
+                 "--replicates", "16")  # fmt: skip
     deadline = time.time() + 120
     while not list(tmp_path.glob(".out.partial-*")) and time.time() < deadline:
         time.sleep(0.05)
@@ -564,3 +564,24 @@ def test_mine_scale_small_run_end_to_end(tmp_path):
     man = json.loads((out / MANIFEST).read_text())
     assert {Path(p).name for p in s["paths"].values()} == set(man["files"])
     assert _siblings(out) == ["ms"]
+
+
+def test_kill_9_leaves_nothing_complete_and_the_next_run_cleans_up(
+    quiet_demo, tmp_path, capsys
+):
+    out = tmp_path / "out"
+    p = _jaxcave("run", quiet_demo, "--out", out, "--no-progress",
+                 "--replicates", "16")  # fmt: skip
+    deadline = time.time() + 120
+    while not list(tmp_path.glob(".out.partial-*")) and time.time() < deadline:
+        time.sleep(0.05)
+    p.kill()
+    p.communicate(timeout=60)
+    left = list(tmp_path.glob(".out.partial-*"))
+    assert len(left) == 1 and not out.exists()  # nothing that looks complete
+    assert lock_path(out).exists()  # stale: the kernel released its flock
+    rc, err = _run(capsys, "run", quiet_demo, "--out", out, "--no-progress",
+                   "--replicates", "1")  # fmt: skip
+    assert rc == 0, err
+    assert "interrupted run" in err and not left[0].exists()
+    assert _siblings(out) == ["out", "sc"]

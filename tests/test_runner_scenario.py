@@ -99,8 +99,8 @@ def test_numeric_material_ids_density_value_and_coupling_table(tmp_path):
     sc = runner.load_scenario(_write(tmp_path, body + "\n[coupling]\nstress = true\n"))
     assert sc.coupling == {"stress": True}
     inputs = runner.build_inputs(sc)
-    # integer ids: labels are the ids, with the unused id 1 kept
-    assert inputs.material_labels == ("0", "1", "2") and inputs.diluent_ids == (2,)
+    # integer ids are labels: dense ids in label order (no unused id 1 invented)
+    assert inputs.material_labels == ("0", "2") and inputs.diluent_ids == (1,)
     assert np.all(np.asarray(inputs.block_model.density) == 2600.0)
 
     no_density = _minimal(

@@ -52,7 +52,9 @@ def check_log(state):
     if is_traced(state.log_count):
         if not jit_checks_enabled():
             return state
-        return eqx.error_if(state, state.log_count > L, msg)
+        # ride on the scalar count, not the whole state (no copies of the grid)
+        n = eqx.error_if(state.log_count, state.log_count > L, msg)
+        return eqx.tree_at(lambda s: s.log_count, state, n)
     n = int(np.max(np.asarray(state.log_count)))
     if n > L:
         raise ValueError(f"{msg} ({n} cells extracted)")

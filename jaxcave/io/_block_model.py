@@ -328,12 +328,14 @@ def _density(table: Table, column: int, *, in_t_m3: bool, slow: bool) -> np.ndar
             if in_t_m3 and values[row] > top
             else ""
         )
-        raise table.error(
-            int(row),
-            column,
-            f"density must be in [{bottom:g}, {top:g}] {unit}{hint}",
-            table.rows[int(row)][column],
+        v = values[row]
+        what = (
+            f"density must be > 0 and <= {top:g} {unit}{hint}"
+            if not 0 < v <= top
+            else f"density must be >= {bottom:g} {unit} (below any rock: a unit "
+            "mistake?)"
         )
+        raise table.error(int(row), column, what, table.rows[int(row)][column])
     return values * 1000.0 if in_t_m3 else values
 
 

@@ -314,9 +314,15 @@ def _ca_stress(
     else:
         moving = grid.moving & solid
         R = jnp.asarray(flow.R, dtype)
+        R = eqx.error_if(R, ~((R >= 0) & (R <= 1)), "ca_stress: flow.R outside [0, 1]")
         h = flow.movement_height_m
         h = _movement_height(grid) if h is None else jnp.asarray(h, dtype)
         E_moving = jnp.asarray(flow.E_min(h), dtype)
+        E_moving = eqx.error_if(
+            E_moving,
+            jnp.any(~((E_moving >= 0) & (E_moving <= 1))),
+            "ca_stress: flow.E_min outside [0, 1]",
+        )
 
     # Level-major arrays, top level first; each step also needs the level below
     # (the floor, below level 0: solid, not moving, no weight).
