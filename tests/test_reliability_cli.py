@@ -585,3 +585,77 @@ def test_kill_9_leaves_nothing_complete_and_the_next_run_cleans_up(
     assert rc == 0, err
     assert "interrupted run" in err and not left[0].exists()
     assert _siblings(out) == ["out", "sc"]
+
+
+# ------------------------------------------------------- the mechanism itself
+
+
+def _ours(tmp_path, name="out"):
+    with OutputFolder(tmp_path / name) as f:
+        (f.stage / "a.csv").write_text("1\n")
+        (f.stage / "sub").mkdir()
+        (f.stage / "sub" / "b.png").write_bytes(b"png")
+        return f.commit()
+
+
+def test_manifest_matching_is_exact(tmp_path):
+    from jaxcave._fs import folder_matches_manifest
+
+    out = _ours(tmp_path)
+    assert folder_matches_manifest(out) == (True, "")
+    cases = [
+        (lambda: (out / "sub" / "extra").mkdir(), "folder"),
+        (lambda: (out / "link").symlink_to(tmp_path), "'link'"),
+        (lambda: (out / "sub" / "b.png").unlink(), "missing"),
+        (lambda: (out / "a.csv").write_text("2\n"), "changed"),
+    ]
+    for make, why in cases:
+        out = _ours(tmp_path, "o2")
+        make()
+        ok, msg = folder_matches_manifest(out)
+        assert not ok and why in msg, (why, msg)
+        shutil.rmtree(out)
+
+
+def test_a_changed_file_of_an_earlier_run_is_kept_when_replacing(tmp_path, capsys):
+    out = _ours(tmp_path)
+    with OutputFolder(out) as f:  # vetted: unchanged, so it will be replaced
+        (out / "a.csv").write_text("edited meanwhile\n")  # a change during the run
+        (f.stage / "new.csv").write_text("x\n")
+        with pytest.raises(ValueError, match="changed"):
+            f.commit()  # re-vetted under the lock: refused, nothing deleted
+    assert (out / "a.csv").read_text() == "edited meanwhile\n"
+    assert _siblings(out) == ["out"]
+
+
+@pytest.mark.parametrize("kind", ["link", "foreign"])
+def test_a_lock_file_jaxcave_did_not_make_is_refused(tmp_path, kind):
+    out = tmp_path / "out"
+    if kind == "link":
+        victim = tmp_path / "victim"
+        victim.write_text("precious")
+        lock_path(out).symlink_to(victim)
+    else:
+        lock_path(out).write_text("someone else's file\n")
+    with pytest.raises(ValueError, match="lock"):
+        OutputFolder(out).open()
+    if kind == "link":
+        assert victim.read_text() == "precious"
+    else:
+        assert lock_path(out).read_text() == "someone else's file\n"
+    assert not out.exists()
+
+
+def test_checkpoint_write_error_names_the_file_and_leaves_no_temporary(
+    tmp_path, monkeypatch
+):
+    ck = Checkpoint(tmp_path / "out", 1, {"periods": 3})
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr("jaxcave.runner._checkpoint.os.replace", full)
+    with pytest.raises(ValueError, match="No space left") as e:
+        ck.save([np.arange(3)], 1)
+    assert str(ck.path) in str(e.value)
+    assert list(ck.dir.iterdir()) == []
