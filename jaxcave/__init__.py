@@ -33,11 +33,17 @@ _SUBPACKAGES = (
 )
 
 
+# the switch of the checks inside jit (docs/reliability.md), also imported lazily
+_VALIDATION = ("set_jit_checks", "jit_checks", "jit_checks_enabled")
+
+
 def __getattr__(name):
     if name in _SUBPACKAGES:
         return importlib.import_module(f".{name}", __name__)
+    if name in _VALIDATION:
+        return getattr(importlib.import_module("._validate", __name__), name)
     raise AttributeError(f"module 'jaxcave' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted([*globals(), *_SUBPACKAGES])
+    return sorted([*globals(), *_SUBPACKAGES, *_VALIDATION])

@@ -7,10 +7,10 @@ so the same check becomes an ``equinox.error_if`` on the returned value (use the
 returned value, or the check is dropped).
 
 The checks inside ``jit`` cost a little (one reduction and a branch per checked
-value). They are on by default; :func:`set_jit_checks` (or the environment
-variable ``JAXCAVE_JIT_CHECKS=0`` at import) turns them off for speed, for
-functions traced afterwards (already compiled functions keep what they were
-traced with). Eager checks of concrete values always run.
+value). They are on by default; :func:`set_jit_checks` (``jaxcave.set_jit_checks``;
+or the environment variable ``JAXCAVE_JIT_CHECKS=0`` at import) turns them off for
+speed, for functions traced afterwards (already compiled functions keep what they
+were traced with). Eager checks of concrete values always run.
 """
 
 from __future__ import annotations

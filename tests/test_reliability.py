@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from jaxcave import _cli, comminution as cm, flow, runner, stress
-from jaxcave._validate import jit_checks
+from jaxcave import jit_checks  # the documented switch
 
 # ------------------------------------------------ what check accepts, run runs
 
