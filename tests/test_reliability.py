@@ -16,8 +16,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcave import _cli, comminution as cm, flow, runner, stress
-from jaxcave import jit_checks  # the documented switch
+from jaxcave import (
+    _cli,
+    comminution as cm,
+    flow,
+    jit_checks,  # the documented switch
+    runner,
+    stress,
+)
 
 # ------------------------------------------------ what check accepts, run runs
 
