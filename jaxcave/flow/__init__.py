@@ -8,7 +8,8 @@ drivers (:func:`simulate`, :func:`simulate_ensemble`, :func:`simulate_scan`,
 checkpoints) and derived outputs.
 """
 
-from ._kernel import PeriodRecord, run_period
+from ._grad import expected_grad, score_function_estimate
+from ._kernel import PathwiseGradientError, PeriodRecord, run_period
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import NativeBackendError, native_available
 from ._outputs import (
@@ -16,10 +17,13 @@ from ._outputs import (
     cumulative_dilution,
     dilution,
     dilution_entry,
+    displaced_zone,
+    displacement,
     draw_column_tonnes,
     ensemble_bands,
     extraction_log,
     extraction_zone,
+    imz_size,
     movement_zone,
     zone_height,
     zone_width,
@@ -44,15 +48,20 @@ __all__ = [
     "FlowParams",
     "FlowState",
     "NativeBackendError",
+    "PathwiseGradientError",
     "PeriodRecord",
     "cell_markers",
     "cumulative_dilution",
     "dilution",
     "dilution_entry",
+    "displaced_zone",
+    "displacement",
     "draw_column_tonnes",
     "ensemble_bands",
+    "expected_grad",
     "extraction_log",
     "extraction_zone",
+    "imz_size",
     "init_state",
     "load_checkpoint",
     "log_capacity_for",
@@ -61,6 +70,7 @@ __all__ = [
     "native_available",
     "run_period",
     "save_checkpoint",
+    "score_function_estimate",
     "simulate",
     "simulate_ensemble",
     "simulate_scan",

@@ -20,7 +20,7 @@ from ._model import FlowParams
 from ._native import resolve_backend, run_period_native
 from ._state import AIR, GAP, ROCK, VOID, FlowState, Geometry
 
-__all__ = ["PeriodRecord", "run_period"]
+__all__ = ["PathwiseGradientError", "PeriodRecord", "run_period"]
 
 _INT_MIN = np.iinfo(np.int32).min
 _CHUNK = 16  # sweeps per while-loop iteration (the batched loop test runs per chunk)
@@ -113,9 +113,10 @@ def _sweep(geo: Geometry, params: FlowParams, st: FlowState, acc, key, parity):
     logd = jnp.asarray(np.log(dist_np), dt)
     w = jnp.exp(-params.n.astype(dt) * logd)[:, None] * gran.astype(dt)
 
+    d50c = st.parcel_d50[jnp.maximum(cm, 0)]
+
     def _d50_term(_):
-        d50 = st.parcel_d50[jnp.maximum(cm, 0)]
-        return jnp.where(gran, jnp.power(d50, -params.m.astype(dt)), 0.0)
+        return jnp.where(gran, jnp.power(d50c, -params.m.astype(dt)), 0.0)
 
     wd = lax.cond(
         params.m == 0, lambda _: jnp.ones(cm.shape, dt), _d50_term, operand=None
@@ -140,6 +141,22 @@ def _sweep(geo: Geometry, params: FlowParams, st: FlowState, acc, key, parity):
     for r in range(1, 9):
         mt = jnp.where(j == r, cm[r], mt)
     propose = act & has & ok
+
+    # --- the score of this sweep's choices: d/dn log p_j = -ln d_j + E_p[ln d],
+    # d/dm log p_j = -ln d50_j + E_p[ln d50] (Eq. 4), summed over every void that
+    # drew a destination (winner or not: the draw is the random choice) ---
+    lnd50 = jnp.where(gran, jnp.log(jnp.where(gran, d50c, 1.0)), 0.0)
+    p = w / jnp.where(has, total, 1.0)[None, :]
+    sn = jnp.sum(p * logd[:, None], axis=0)
+    sm = jnp.sum(p * lnd50, axis=0)
+    lnd_j = lnd50[0]
+    for r in range(1, 9):
+        lnd_j = jnp.where(j == r, lnd50[r], lnd_j)
+    sn = sn - logd[j]
+    sm = sm - lnd_j
+    score = st.score + jnp.stack(
+        [jnp.sum(jnp.where(propose, sn, 0.0)), jnp.sum(jnp.where(propose, sm, 0.0))]
+    )
 
     # --- claims: scatter-min of the age into the target; drawpoints claim first ---
     enc = birth + jnp.int32(_INT_MIN + 1)
@@ -206,6 +223,7 @@ def _sweep(geo: Geometry, params: FlowParams, st: FlowState, acc, key, parity):
             s.log_drawpoint,
             s.log_period,
             s.log_count,
+            s.score,
         ),
         st,
         (
@@ -220,10 +238,45 @@ def _sweep(geo: Geometry, params: FlowParams, st: FlowState, acc, key, parity):
             st.log_drawpoint.at[lidx].set(jnp.arange(D, dtype=jnp.int32), mode="drop"),
             st.log_period.at[lidx].set(st.period, mode="drop"),
             st.log_count + jnp.sum(can, dtype=jnp.int32),
+            score,
         ),
     )
     progress = (moves > 0) | jnp.any(retire) | jnp.any(can)
     return st, acc, moves, progress
+
+
+class PathwiseGradientError(TypeError):
+    """``jax.grad``/``jax.jvp`` of a flow output with respect to ``FlowParams``: the
+    automaton's outputs are piecewise constant in n and m, so the pathwise
+    derivative is 0 almost everywhere and says nothing about how the *expected*
+    output changes. Use :func:`jaxcave.flow.expected_grad` (score function)."""
+
+
+_PATHWISE_MSG = (
+    "jax.grad / jax.jvp through the gravity-flow automaton with respect to "
+    "FlowParams (n, m) is not defined: every output is piecewise constant in the "
+    "parameters, so the pathwise derivative is 0 almost everywhere. Use "
+    "jaxcave.flow.expected_grad(loss, params, keys, ...) for an unbiased estimate "
+    "of the gradient of the expected loss (score-function estimator)."
+)
+
+
+@jax.custom_jvp
+def _guard(x):
+    return x
+
+
+@_guard.defjvp
+def _guard_jvp(primals, tangents):
+    raise PathwiseGradientError(_PATHWISE_MSG)
+
+
+def _no_pathwise_gradient(params: FlowParams) -> FlowParams:
+    """Pass n and m through an identity whose derivative rule raises, so that
+    differentiating the automaton in its parameters fails loudly, not with 0."""
+    return eqx.tree_at(
+        lambda p: (p.n, p.m), params, (_guard(params.n), _guard(params.m))
+    )
 
 
 def run_period(
@@ -255,6 +308,7 @@ def run_period(
     geo = state.geometry
     dt = state.parcel_density.dtype
     D, M, A = geo.n_drawpoints, geo.n_materials, len(geo.attribute_names)
+    params = _no_pathwise_gradient(params)
     if resolve_backend(backend) == "native":
         st, acc, s, moves = run_period_native(state, tonnes, params, key=key)
         return _finish(st, acc, s, moves)

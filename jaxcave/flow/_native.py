@@ -44,7 +44,7 @@ __all__ = ["NativeBackendError", "native_available", "resolve_backend"]
 _SRC_DIR = pathlib.Path(__file__).resolve().parent / "native"
 _SOURCES = ("flow_kernel.c", "flow_kernel_impl.h")
 _FLAGS = ("-O3", "-shared", "-fPIC", "-std=c99", "-ffp-contract=off")
-_ABI = 1
+_ABI = 2
 BACKENDS = ("jax", "native", "auto")
 _lock = threading.Lock()
 
@@ -130,7 +130,7 @@ def _library() -> ctypes.CDLL:
     for name in ("flow_period_f32", "flow_period_f64"):
         fn = getattr(lib, name)
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_void_p] * 20 + [ctypes.c_uint64] + [ctypes.c_void_p] * 6
+        fn.argtypes = [ctypes.c_void_p] * 20 + [ctypes.c_uint64] + [ctypes.c_void_p] * 7
     return lib
 
 
@@ -205,6 +205,7 @@ _INPUTS = (
     ("period", 0, False),
     ("seed", 1, False),
     ("nm", 1, False),
+    ("score", 1, True),  # running score [d/dn, d/dm] log p (flow.expected_grad)
 )
 _N_MOD = sum(1 for _, _, mod in _INPUTS if mod)
 
@@ -269,6 +270,7 @@ def _period_host(geo, threshold, prefetch, out_shapes, *args):
             fparams.ctypes.data,
             ctypes.c_uint64(seed),
             *[x.ctypes.data for x in acc],
+            full[21].ctypes.data,
         )
         if rc != 0:
             raise MemoryError("native flow kernel: out of memory")
@@ -319,6 +321,7 @@ def run_period_native(
         state.period,
         seed,
         nm,
+        state.score,
     )
     mods = [x for x, (_, _, mod) in zip(args, _INPUTS, strict=True) if mod]
     out_shapes = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in mods] + [
@@ -347,6 +350,7 @@ def run_period_native(
         ldp,
         lper,
         lcount,
+        score,
         tn,
         bym,
         cells,
@@ -367,9 +371,23 @@ def run_period_native(
             s.log_drawpoint,
             s.log_period,
             s.log_count,
+            s.score,
         ),
         state,
-        (grid, lm, dist, spos, sbirth, sact.astype(bool), emit, lmk, ldp, lper, lcount),
+        (
+            grid,
+            lm,
+            dist,
+            spos,
+            sbirth,
+            sact.astype(bool),
+            emit,
+            lmk,
+            ldp,
+            lper,
+            lcount,
+            score,
+        ),
     )
     acc = dict(
         owed=owed,

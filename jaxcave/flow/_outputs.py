@@ -22,6 +22,9 @@ __all__ = [
     "extraction_log",
     "extraction_zone",
     "movement_zone",
+    "displaced_zone",
+    "displacement",
+    "imz_size",
     "zone_height",
     "zone_width",
     "dilution",
@@ -78,15 +81,96 @@ def extraction_zone(state: FlowState, drawpoint: int | None = None) -> jax.Array
     )
 
 
-def movement_zone(state: FlowState, since_period: int | None = None) -> jax.Array:
-    """Movement zone (IMZ): mask of the original positions of every parcel ever
-    displaced or extracted, ``(nx, ny, nz)``; with ``since_period`` only those that
-    moved in that period or later (a moving-cell mask)."""
+def displacement(state: FlowState) -> jax.Array:
+    """Net displacement of every parcel from its original cell (m), at original
+    positions ``(nx, ny, nz)``: the distance between the cell a parcel started in
+    and the cell it is in now; ``inf`` for extracted parcels, 0 for parcels that
+    never moved and for cells that held no parcel (rock, air)."""
+    g = state.geometry
+    n = g.nx * g.ny * g.nz
+    cm = cell_markers(state).reshape(-1)
+    i, j, k = jnp.meshgrid(
+        jnp.arange(g.nx, dtype=jnp.int32),
+        jnp.arange(g.ny, dtype=jnp.int32),
+        jnp.arange(g.nz, dtype=jnp.int32),
+        indexing="ij",
+    )
+    here = jnp.stack([i.reshape(-1), j.reshape(-1), k.reshape(-1)], axis=-1)
+    oi, rem = jnp.divmod(jnp.maximum(cm, 0), g.ny * g.nz)
+    oj, ok = jnp.divmod(rem, g.nz)
+    orig = jnp.stack([oi, oj, ok], axis=-1)
+    dt = state.parcel_density.dtype
+    d = jnp.sqrt(jnp.sum((here - orig) ** 2, axis=-1).astype(dt)) * g.cell_size
+    out = jnp.zeros((n,), dt).at[jnp.where(cm >= 0, cm, n)].set(d, mode="drop")
+    ext = extraction_zone(state).reshape(-1)
+    return jnp.where(ext, jnp.inf, out).reshape(g.nx, g.ny, g.nz)
+
+
+def displaced_zone(state: FlowState, since_period: int | None = None) -> jax.Array:
+    """Mask of the original positions of every parcel ever displaced (by any
+    amount) or extracted, ``(nx, ny, nz)``; with ``since_period`` only those that
+    moved in that period or later (a moving-cell mask, extraction not included)."""
     g = state.geometry
     lm = state.parcel_last_moved
     moved = lm >= 0 if since_period is None else lm >= since_period
     mz = moved.reshape(g.nx, g.ny, g.nz)
     return mz | extraction_zone(state) if since_period is None else mz
+
+
+def movement_zone(
+    state: FlowState,
+    since_period: int | None = None,
+    *,
+    tolerance: float | None = None,
+) -> jax.Array:
+    """Movement zone (IMZ) as the thesis defines it (Paper 3, thesis 2.1): the
+    original positions of the parcels that changed position, ``(nx, ny, nz)``.
+
+    Args:
+        state: the flow state.
+        since_period: only parcels that moved in that period or later (a
+            moving-cell mask; extraction not included). Ignores ``tolerance``.
+        tolerance: displacement (m) a parcel must have made to count, the marker
+            displacement an observer can see. Default: one cell, the smallest
+            displacement the automaton makes (parcels move a whole cell or not
+            at all), so the default zone is every parcel displaced or extracted
+            (:func:`displaced_zone`). The Paper 3 physical model saw its markers
+            move through the plexiglass; at its 1 cm (2.5 d50) flow cells that is
+            any move. Coarser tolerances (``k * cell_size``) give the zone of
+            parcels displaced by ``k`` cells or more.
+    """
+    if since_period is not None:
+        return displaced_zone(state, since_period)
+    g = state.geometry
+    tol = g.cell_size if tolerance is None else float(tolerance)
+    if not tol > 0:
+        raise ValueError(f"tolerance={tolerance!r}: expected a displacement > 0 in m")
+    # the grid's displacements are sqrt(integer) cells: compare with a small slack
+    return displacement(state) >= tol * (1.0 - 1e-9)
+
+
+def imz_size(mask, cell_size: float, base_level: int = 0):
+    """Width along x, width along y and height of a zone mask, in m (jnp scalars,
+    vmappable): widths are the largest ``(max - min + 1) * cell_size`` over levels
+    (Paper 3 measures the IMZ width ``w`` at its widest, and its radius as
+    ``w / 2``), the height runs from the bottom of ``base_level`` to the top of the
+    highest cell. 0 for an empty mask."""
+    m = jnp.asarray(mask)
+    nz = m.shape[2]
+
+    def extent(occ):  # occ (n, nz) -> largest extent over levels, in cells
+        idx = jnp.arange(occ.shape[0], dtype=jnp.int32)[:, None]
+        lo = jnp.min(jnp.where(occ, idx, occ.shape[0]), axis=0)
+        hi = jnp.max(jnp.where(occ, idx, -1), axis=0)
+        return jnp.max(jnp.where(hi >= lo, hi - lo + 1, 0))
+
+    wx = extent(m.any(axis=1))
+    wy = extent(m.any(axis=0))
+    ks = jnp.where(m.any(axis=(0, 1)), jnp.arange(nz, dtype=jnp.int32), -1)
+    top = jnp.max(ks)
+    h = jnp.where(top >= 0, top + 1 - base_level, 0)
+    dt = jnp.asarray(1.0).dtype
+    return tuple(x.astype(dt) * cell_size for x in (wx, wy, h))
 
 
 def zone_height(mask, cell_size: float, base_level: int = 0) -> float:

@@ -106,6 +106,11 @@ class FlowState(eqx.Module):
     log_period: jax.Array  # int32 (L,)
     log_count: jax.Array  # int32 (): cells extracted so far
     period: jax.Array  # int32 (): index of the next period
+    # Running sum, over every random choice the rule made (every void that drew a
+    # destination, whether or not it got the cell), of [d/dn, d/dm] log p(chosen),
+    # p = Eq. 4's probability over that choice's candidates: the score of the run's
+    # likelihood, for unbiased gradients of expectations (flow.expected_grad).
+    score: jax.Array  # float (2,)
     geometry: Geometry = eqx.field(static=True)
 
 
@@ -184,5 +189,6 @@ def init_state(
         log_period=jnp.full((L,), -1, jnp.int32),
         log_count=jnp.zeros((), jnp.int32),
         period=jnp.zeros((), jnp.int32),
+        score=jnp.zeros((2,), dt),
         geometry=geo,
     )

@@ -88,4 +88,4 @@ enum { D_SX, D_SY, D_SZ, D_N, D_A, D_M, D_D, D_F, D_R, D_L, D_THR, D_PERIOD, D_P
 #undef REAL
 #undef SUFFIX
 
-int flow_kernel_abi_version(void) { return 1; }
+int flow_kernel_abi_version(void) { return 2; }

@@ -15,6 +15,7 @@
 typedef struct {
   int32_t mk;
   float w;
+  float lnd; /* ln d50 of the parcel, for the score (d/dm log p) */
   REAL dist;
 } CELL;
 
@@ -24,6 +25,8 @@ typedef struct {
   uint8_t *slot_active;
   int up[9], nb[18];
   double wd[9];
+  double logd[9]; /* ln d of each candidate, for the score (d/dn log p) */
+  double sc[2];   /* running score [d/dn, d/dm] log p of this period's choices */
   REAL step[9];
   int thr, period, prefetch;
   int64_t plane3;
@@ -39,7 +42,7 @@ static int CARRY(CTX *c, int64_t s) {
   int changed = 0;
   for (;;) {
     int32_t mk[9];
-    double w[9], tot = 0.0;
+    double w[9], ld[9], tot = 0.0;
     if (c->prefetch) {
       /* levels ahead are a plane (tens of KB) apart: every move misses cache */
       const CELL *p = ws + v + c->plane3;
@@ -50,6 +53,7 @@ static int CARRY(CTX *c, int64_t s) {
     for (int r = 0; r < 9; r++) {
       const CELL *q = ws + v + c->up[r];
       mk[r] = q->mk;
+      ld[r] = (double)q->lnd;
       double wr = c->wd[r] * (double)q->w; /* w = 0 for codes */
       w[r] = wr;
       tot += wr;
@@ -92,6 +96,18 @@ static int CARRY(CTX *c, int64_t s) {
       }
     }
     if (j == 9) j = last; /* round-off put u on the total */
+    {
+      /* score of this choice: d/dn log p_j = -ln d_j + E_p[ln d],
+       * d/dm log p_j = -ln d50_j + E_p[ln d50] (Eq. 4) */
+      double en = 0.0, em = 0.0;
+      for (int r = 0; r < 9; r++)
+        if (w[r] > 0.0) {
+          en += w[r] * c->logd[r];
+          em += w[r] * ld[r];
+        }
+      c->sc[0] += en / tot - c->logd[j];
+      c->sc[1] += em / tot - ld[j];
+    }
     const int64_t src = v + c->up[j];
     ws[v] = ws[src];
     ws[v].dist += c->step[j];
@@ -113,7 +129,7 @@ int PERIOD_FN(int32_t *grid, const int32_t *pmat, const REAL *pdens,
               int32_t *log_drawpoint, int32_t *log_period, int32_t *log_count,
               const int64_t *dims, const double *fp, uint64_t seed, REAL *tonnes,
               REAL *by_mat, int32_t *cells, REAL *d50sum, REAL *attrsum,
-              int32_t *counters) {
+              int32_t *counters, REAL *score) {
   const int64_t sx = dims[D_SX], sy = dims[D_SY], N = dims[D_N], A = dims[D_A];
   const int64_t M = dims[D_M], D = dims[D_D], F = dims[D_F], R = dims[D_R];
   const int64_t L = dims[D_L], V = D * R;
@@ -134,6 +150,7 @@ int PERIOD_FN(int32_t *grid, const int32_t *pmat, const REAL *pdens,
       c.nb[r] = (int)(dy * sx + dx);
       c.nb[9 + r] = c.up[r];
       c.wd[r] = exp(-n * log(d));
+      c.logd[r] = log(d);
       c.step[r] = (REAL)(d * cs);
     }
   rng_seed(&c.rng, seed);
@@ -149,9 +166,11 @@ int PERIOD_FN(int32_t *grid, const int32_t *pmat, const REAL *pdens,
     const int32_t x = grid[p];
     ws[p].mk = x;
     ws[p].w = 0.0f;
+    ws[p].lnd = 0.0f;
     ws[p].dist = 0;
     if (x >= 0) {
       ws[p].w = m != 0.0 ? (float)exp(-m * log((double)pd50[x])) : 1.0f;
+      ws[p].lnd = (float)log((double)pd50[x]);
       ws[p].dist = distance[x];
     }
   }
@@ -240,6 +259,8 @@ int PERIOD_FN(int32_t *grid, const int32_t *pmat, const REAL *pdens,
     }
     grid[p] = x;
   }
+  score[0] += (REAL)c.sc[0];
+  score[1] += (REAL)c.sc[1];
   counters[0] = (int32_t)(rounds < INT32_MAX ? rounds : INT32_MAX);
   counters[1] = (int32_t)(c.moves < INT32_MAX ? c.moves : INT32_MAX);
   free(pend);

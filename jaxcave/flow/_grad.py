@@ -1,0 +1,170 @@
+"""Unbiased gradients of expected flow outputs: the score-function estimator.
+
+Every output of the automaton is piecewise constant in the rule's parameters (a small
+change of n or m changes no random choice until one flips), so its pathwise
+derivative is 0 almost everywhere: ``jax.grad`` through the kernel raises
+:class:`~jaxcave.flow.PathwiseGradientError` instead of returning that 0. What a
+calibration needs is the derivative of the *expected* output, and that is
+
+    d/dtheta E[L] = E[L * d/dtheta log P(trajectory)]
+
+(the likelihood-ratio, or score-function, identity). The trajectory's probability is
+the product of Eq. 4's probabilities over every random choice the rule makes, so
+its log-derivative is the sum over choices of closed forms,
+
+    d/dn log p_j = -ln d_j + sum_k p_k ln d_k,
+    d/dm log p_j = -ln d50_j + sum_k p_k ln d50_k,
+
+which both kernels accumulate as ``FlowState.score`` (float (2,)). The threshold
+(Eqs. 2-3) is deterministic given the grid and contributes nothing; being an
+integer it has no gradient (search it).
+
+The estimator averages ``(L_i - b_i) * score_i`` over replicates with the baseline
+``b_i`` the mean loss of the *other* replicates (leave-one-out): ``b_i`` does not
+depend on replicate ``i``, so the estimate stays unbiased, and subtracting it
+removes most of the variance that ``L * score`` has when the loss is far from 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._model import BlockModel, Drawpoints, FlowParams
+from ._state import FlowState
+
+__all__ = ["expected_grad", "score_function_estimate"]
+
+
+def score_function_estimate(losses, scores, *, baseline: str = "loo"):
+    """Score-function estimate of d E[L] / d(n, m) from replicate losses and scores.
+
+    Args:
+        losses: per-replicate loss, ``(R,)``.
+        scores: per-replicate score ``(R, 2)`` (``FlowState.score`` of each
+            replicate, minus the score of the starting state if the run resumed
+            from one), columns ``[d/dn, d/dm] log P``.
+        baseline: ``"loo"`` (leave-one-out mean of the other replicates' losses;
+            default) or ``"none"`` (plain ``L * score``, higher variance).
+
+    Returns:
+        ``(mean_loss, grad, stderr)``: the ensemble mean loss (), the gradient
+        estimate ``(2,)`` = ``[d/dn, d/dm] E[L]`` and its standard error ``(2,)``
+        (sample standard deviation of the per-replicate terms / sqrt(R)).
+    """
+    L = jnp.asarray(losses)
+    S = jnp.asarray(scores)
+    if L.ndim != 1 or S.shape != (L.shape[0], 2):
+        raise ValueError(
+            f"score_function_estimate: expected losses (R,) and scores (R, 2), got "
+            f"{L.shape} and {S.shape}"
+        )
+    R = L.shape[0]
+    if R < 2:
+        raise ValueError(
+            f"score_function_estimate: need at least 2 replicates for the baseline "
+            f"and the standard error, got {R}"
+        )
+    L = L.astype(S.dtype)
+    if baseline == "loo":
+        b = (jnp.sum(L) - L) / (R - 1)
+    elif baseline == "none":
+        b = jnp.zeros_like(L)
+    else:
+        raise ValueError(f"baseline={baseline!r}: expected 'loo' or 'none'")
+    terms = (L - b)[:, None] * S
+    grad = jnp.mean(terms, axis=0)
+    se = jnp.std(terms, axis=0, ddof=1) / np.sqrt(R)
+    return jnp.mean(L), grad, se
+
+
+def _as_params(params: FlowParams, g) -> FlowParams:
+    # tree_at: a gradient may be negative, which FlowParams' own checks reject
+    return eqx.tree_at(lambda p: (p.n, p.m), params, (g[0], g[1]))
+
+
+def expected_grad(
+    loss: Callable[[FlowState, object], jax.Array],
+    params: FlowParams,
+    keys: jax.Array,
+    block_model: BlockModel,
+    drawpoints: Drawpoints,
+    schedule,
+    *,
+    states: FlowState | None = None,
+    backend: str = "jax",
+    batch_size: int | None = None,
+    vmap_loss: bool = True,
+    baseline: str = "loo",
+) -> tuple[jax.Array, FlowParams, FlowParams]:
+    """Mean loss and an unbiased estimate of its gradient in ``FlowParams`` (n, m).
+
+    Runs one replicate per key (:func:`simulate_ensemble`), evaluates
+    ``loss(final_state, history)`` per replicate and combines it with each
+    replicate's score (:func:`score_function_estimate`).
+
+    Args:
+        loss: ``loss(state, history) -> scalar`` of one replicate (its final
+            :class:`FlowState` and :class:`PeriodRecord` history stacked over
+            periods). It must depend on the parameters only through the run.
+        params: the rule parameters where the gradient is taken.
+        keys: ``(R,)`` keys, R >= 2 (a few hundred for a useful standard error).
+        block_model, drawpoints, schedule: as :func:`simulate`.
+        states: resume from these batched states (leading axis R); their score
+            so far is subtracted (the expectation is conditional on them).
+        backend: ``"jax"``, ``"native"`` or ``"auto"`` (both kernels accumulate the
+            score of their own processing order).
+        batch_size: run the replicates in batches of this many (memory).
+        vmap_loss: apply ``loss`` with ``jax.vmap`` (default); ``False`` calls it
+            once per replicate in Python (for losses written in numpy).
+        baseline: ``"loo"`` (default) or ``"none"``.
+
+    Returns:
+        ``(mean_loss, grad, stderr)``: ``grad`` and ``stderr`` are ``FlowParams``
+        pytrees whose ``n`` and ``m`` hold d E[loss]/dn, d E[loss]/dm and their
+        standard errors (``threshold`` is copied: an integer has no gradient).
+    """
+    from ._simulate import simulate_ensemble
+
+    R = keys.shape[0]
+    bs = R if batch_size is None else int(batch_size)
+    if bs < 1:
+        raise ValueError(f"batch_size={batch_size!r}: expected an integer >= 1")
+    losses, scores = [], []
+    for a in range(0, R, bs):
+        k = keys[a : a + bs]
+        st0 = (
+            None
+            if states is None
+            else jax.tree.map(lambda x, a=a: x[a : a + bs], states)
+        )
+        st, hist = simulate_ensemble(
+            block_model,
+            drawpoints,
+            schedule,
+            params,
+            keys=k,
+            states=st0,
+            progress=False,
+            backend=backend,
+        )
+        if vmap_loss:
+            lo = jax.vmap(loss)(st, hist)
+        else:
+            lo = jnp.stack(
+                [
+                    jnp.asarray(loss(*jax.tree.map(lambda x, i=i: x[i], (st, hist))))
+                    for i in range(k.shape[0])
+                ]
+            )
+        sc = st.score if st0 is None else st.score - st0.score
+        losses.append(jnp.asarray(lo).reshape(-1))
+        scores.append(sc)
+    mean, g, se = score_function_estimate(
+        jnp.concatenate(losses), jnp.concatenate(scores), baseline=baseline
+    )
+    return mean, _as_params(params, g), _as_params(params, se)
