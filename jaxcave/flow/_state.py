@@ -115,7 +115,11 @@ class FlowState(eqx.Module):
 
 
 def init_state(
-    block_model: BlockModel, drawpoints: Drawpoints, *, log_capacity: int = 4096
+    block_model: BlockModel,
+    drawpoints: Drawpoints,
+    *,
+    log_capacity: int = 4096,
+    ring: int | None = None,
 ) -> FlowState:
     """Initial flow state of a block model (validates the drawpoints against it).
 
@@ -123,11 +127,21 @@ def init_state(
         block_model: the block model.
         drawpoints: the drawpoints (validated: inside, caved, unique, with a path).
         log_capacity: how many extracted cells the origin log can hold (static).
+        ring: void slots per drawpoint, the most voids of one drawpoint in flight
+            at once (static). Default: half the column height plus 4 per
+            footprint cell, enough when every void climbs; with a threshold > 1
+            voids wait in the column and a drawpoint whose slots are all taken
+            stops drawing until one frees, so give room for the voids the draw
+            zone holds.
 
     Returns:
         A :class:`FlowState` at period 0.
     """
     drawpoints.validate(block_model)
+    if ring is not None and not (int(ring) == ring and ring >= 1):
+        raise ValueError(
+            f"ring={ring!r}: expected an integer >= 1 (slots per drawpoint)"
+        )
     nx, ny, nz = block_model.shape
     F = max(len(fp) for fp in drawpoints.cells)
     D = len(drawpoints)
@@ -143,7 +157,7 @@ def init_state(
         footprint=F,
         # Voids of one drawpoint leave it every other sweep and climb one level per
         # sweep, so about half the column height is in flight at once.
-        ring=max(4, (nz - k0 + 1) // 2 + 4 * F),
+        ring=max(4, (nz - k0 + 1) // 2 + 4 * F) if ring is None else int(ring),
         log_capacity=int(log_capacity),
     )
     gran = np.asarray(block_model.granular)

@@ -18,6 +18,15 @@ from ._fines_physical_model import (
     fit_m_vs_cu as fit_m_vs_cu,
     predict_m as predict_m,
 )
+from ._flow_calibration import (
+    CALIBRATED_FLOW as CALIBRATED_FLOW,
+    FIT_KG as FIT_KG,
+    IMZ_OBSERVED as IMZ_OBSERVED,
+    PREDICT_KG as PREDICT_KG,
+    fit_isolated_draw as fit_isolated_draw,
+    isolated_draw_readings as isolated_draw_readings,
+    kinematic_width as kinematic_width,
+)
 from ._stress_physical_model import (
     OBSERVED as OBSERVED,
     PHYSICAL_MODEL as PHYSICAL_MODEL,
@@ -28,4 +37,5 @@ from ._stress_physical_model import (
     physical_model_drawpoints as physical_model_drawpoints,
     physical_model_load_cells as physical_model_load_cells,
     physical_model_schedule as physical_model_schedule,
+    physical_model_state as physical_model_state,
 )

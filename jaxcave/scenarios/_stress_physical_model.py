@@ -14,7 +14,10 @@ What is RECONSTRUCTED (the figures with the exact positions are not in the text)
 - grid: cells of 0.02 m (the thesis's own CA cell for this model, Paper 4 and
   ``stress_static_physical_models.csv``): 35 x 12 x 125 cells, 0.23 m rounded half
   up to 12 cells (0.24 m). 52,500 cells: a coupled run takes seconds.
-- drawpoints: one cell each, level 0. The 9 EDs at equal spacing along the length
+- drawpoints: two cells each along x (4 x 2 cm, about 8 x 4 m at mine scale),
+  level 0: a void-count threshold above 1 (Eqs. 2-3) needs a second void beside
+  the first one to start, so a one-cell drawpoint would never flow with the
+  calibrated threshold of 2. The 9 EDs at equal spacing along the length
   (x = 1, 5, 9, ..., 33: 0.078 m = 15.6 m at mine scale, the layout's 15 m) and the
   4 drawpoints of each ED at equal spacing across the width (y = 1, 4, 7, 10). The
   layout's stagger between neighbouring EDs is not reproduced.
@@ -46,6 +49,7 @@ __all__ = [
     "Phase",
     "physical_model_block_model",
     "physical_model_drawpoints",
+    "physical_model_state",
     "physical_model_load_cells",
     "physical_model_schedule",
     "physical_model_coupling",
@@ -56,7 +60,7 @@ PHYSICAL_MODEL = dict(
     shape=(35, 12, 125),
     bulk_density_kg_m3=1420.0,
     d50_m=0.004,
-    ed_x=(1, 5, 9, 13, 17, 21, 25, 29, 33),
+    ed_x=(1, 5, 9, 13, 17, 21, 25, 29, 33),  # first cell of each footprint
     dp_y=(1, 4, 7, 10),
     load_cell_y=tuple(range(3, 9)),
     # Paper 4 Table 5, Castro et al. [70] (this model): E = 98.95 %, s ~ N(4, 3).
@@ -162,15 +166,36 @@ def physical_model_block_model(dtype=None) -> BlockModel:
     )
 
 
-def physical_model_drawpoints() -> Drawpoints:
-    """The 36 drawpoints ``ED<e>-<r>`` (e = 1..9 along x, r = 1..4 across y)."""
+def physical_model_drawpoints(footprint: int = 2) -> Drawpoints:
+    """The 36 drawpoints ``ED<e>-<r>`` (e = 1..9 along x, r = 1..4 across y), each
+    ``footprint`` cells (1 or 2) along x from the ED's x position."""
+    if footprint not in (1, 2):
+        raise ValueError(f"footprint={footprint!r}: expected 1 or 2 cells")
     pm = PHYSICAL_MODEL
     names, cells = [], []
     for e, x in enumerate(pm["ed_x"], start=1):
         for r, y in enumerate(pm["dp_y"], start=1):
             names.append(_dp_name(e, r))
-            cells.append((x, y, 0))
+            cells.append([(x + f, y, 0) for f in range(footprint)])
     return Drawpoints(names, cells)
+
+
+def physical_model_state(drawpoints: Drawpoints | None = None, schedule=None):
+    """Initial flow state of the model with room for the voids a threshold > 1
+    keeps in the column (one slot per cell the schedule can draw per drawpoint,
+    see ``flow.init_state(ring=)``)."""
+    from ..flow import init_state, log_capacity_for
+
+    bm = physical_model_block_model()
+    dps = physical_model_drawpoints() if drawpoints is None else drawpoints
+    cell_t = PHYSICAL_MODEL["bulk_density_kg_m3"] * PHYSICAL_MODEL["cell_size_m"] ** 3
+    per_dp = (
+        1
+        if schedule is None
+        else int(np.max(np.asarray(schedule).sum(axis=0)) * 1000.0 / cell_t + 2)
+    )
+    cap = 16 if schedule is None else log_capacity_for(bm, schedule)
+    return init_state(bm, dps, log_capacity=cap, ring=max(per_dp, 80))
 
 
 def physical_model_load_cells(test: int) -> tuple[LoadCellProbe, ...]:
