@@ -3,19 +3,30 @@
     python experiments/stress_draw_strategies.py          # 2 replicates (A, B)
     python experiments/stress_draw_strategies.py --full   # 10 replicates
 
-1. Calibrates R and the E_min(h) knots to the isolated-draw observations (test 0)
+The flow is the calibrated one (``scenarios.CALIBRATED_FLOW``: n and the void
+threshold fitted to the isolated draw's IMZ by experiments/flow_calibration.py), so
+the movement zone grows with the draw as in the physical model and E_min(h) is seen
+at many zone heights. Everything runs in float64; the walls renormalise
+(``RenormaliseAtWalls``, the default of ``ca_stress`` and the treatment of the
+static calibration).
+
+1. FITS R and the E_min(h) knots to the isolated-draw observations (test 0 only)
    by gradients through the CA stress model for a fixed flow history
    (``jaxcave.coupled.calibrate_flow_condition``), and prints R beside the
    thesis's 0.29.
-2. Runs the four tests (isolated draw, panel caving, block caving with 60 m and
-   30 m unmoved zones) with the fitted parameters and writes
+2. PREDICTS, with those parameters and nothing refitted, the other three tests
+   (panel caving, block caving with 60 m and 30 m unmoved zones; test 0 is rerun
+   on new keys) and writes
    ``results/stress_draw_strategies.csv`` (test, probe, mass_drawn [kg],
    sigma_ratio, replicate) and ``results/stress_draw_strategies_test<k>.png``
    (sigma_v / sigma_v0 vs mass drawn per load cell, like the thesis's Figures 21
    and 23, observed levels dashed).
 3. Prints our ratios in moving and stagnant zones beside the observed ones
-   (Paper 3 §3) and the tributary-area estimate (Paper 3 Eq. 7) from our
-   movement-zone stress and areas.
+   (Paper 3 §3), each row labelled ``fit`` (test 0, the calibration data) or
+   ``predict`` (tests 1-3), and the tributary-area estimate (Paper 3 Eq. 7) from
+   our movement-zone stress and areas; writes the table to
+   ``results/stress_draw_strategies_table.csv`` (test, zone, probes, ours_mean,
+   ours_std, observed, role).
 """
 
 from __future__ import annotations
@@ -26,8 +37,11 @@ import pathlib
 import time
 
 import jax
-import matplotlib
-import numpy as np
+
+jax.config.update("jax_enable_x64", True)  # every calibration in float64
+
+import matplotlib  # noqa: E402
+import numpy as np  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -41,15 +55,16 @@ from jaxcave.scenarios._stress_physical_model import ISOLATED_TARGETS  # noqa: E
 from jaxcave.stress import tributary_stagnant_stress  # noqa: E402
 
 OUT = pathlib.Path("results")
-FLOW = flow.FlowParams(n=3.0)
+FLOW = flow.FlowParams(**sc.CALIBRATED_FLOW)
 BASE_LEVELS = 10  # movement-zone plan area: columns moving in the lowest 0.2 m
 
 
 def run(test, coupling, key, kg_per_period, save_grids=False):
     sched, phase = sc.physical_model_schedule(test, kg_per_period)
+    dps = sc.physical_model_drawpoints()
     res = coupled.simulate_coupled(
         sc.physical_model_block_model(),
-        sc.physical_model_drawpoints(),
+        dps,
         sched,
         FLOW,
         key=key,
@@ -57,6 +72,9 @@ def run(test, coupling, key, kg_per_period, save_grids=False):
         probes=sc.physical_model_load_cells(test),
         progress=False,
         save_grids=save_grids,
+        backend="auto",
+        # room for the voids the threshold keeps in the column
+        state=sc.physical_model_state(dps, sched),
     )
     return res, phase
 
@@ -134,7 +152,8 @@ def main():
     OUT.mkdir(exist_ok=True)
 
     fitted, fit, before, after, names = calibrate(args.kg_per_period)
-    print("Calibration of R and E_min(h) on the isolated draw (test 0, replicate 0):")
+    print(f"Flow: {FLOW.n:.2f} = n, threshold {FLOW.threshold} (calibrated, m = 0)")
+    print("FIT of R and E_min(h) on the isolated draw (test 0, replicate 0):")
     print(f"  {fit.report()}")
     print(f"  R fitted = {float(fitted.R):.3f}   (thesis, Paper 4 §4.2: 0.29)")
     knots = np.asarray(fitted.E_min.knots_x)
@@ -202,6 +221,7 @@ def main():
             table.append(
                 (
                     test,
+                    "fit" if test == 0 else "predict",
                     label,
                     "+".join(probes),
                     np.mean(vals),
@@ -218,12 +238,23 @@ def main():
             w.writerow([test, n, f"{m:.4f}", f"{v:.5f}", r])
 
     print()
+    with open(OUT / "stress_draw_strategies_table.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            ["test", "zone", "probes", "ours_mean", "ours_std", "observed", "role"]
+        )
+        for test, role, label, probes, m, s, obs, _trib in table:
+            w.writerow([test, label, probes, f"{m:.4f}", f"{s:.4f}", obs, role])
     print(f"sigma_v / sigma_v0, {n_rep} replicates (mean +- std), fitted R and E_min")
-    print("| test | zone | probes | ours | observed | tributary Eq. 7 (ours) |")
-    print("|---|---|---|---|---|---|")
-    for test, label, probes, m, s, obs, trib in table:
+    print("(role: fit = test 0, the calibration data; predict = not used in any fit)")
+    print("| test | role | zone | probes | ours | observed | tributary Eq. 7 (ours) |")
+    print("|---|---|---|---|---|---|---|")
+    for test, role, label, probes, m, s, obs, trib in table:
         tr = "" if np.isnan(trib) else f"{trib:.2f}"
-        print(f"| {test} | {label} | {probes} | {m:.2f} +- {s:.2f} | {obs} | {tr} |")
+        print(
+            f"| {test} | {role} | {label} | {probes} | {m:.2f} +- {s:.2f} | {obs} "
+            f"| {tr} |"
+        )
     print(f"\nwrote {OUT / 'stress_draw_strategies.csv'} and 4 figures")
     print(f"ran in {time.perf_counter() - t_start:.1f} s")
 

@@ -256,7 +256,11 @@ def test_clip_negative_s_spreads_uniformly():
 
 
 def _mean_std(E, mu_s, sigma_s, grid, key):
-    res = ca_stress(grid, CAStressParams(E, mu_s, sigma_s), key=key)
+    # DropAtWalls: with renormalised walls the mean conserves the load and does not
+    # depend on mu_s, sigma_s (a zero gradient the FD noise cannot check)
+    res = ca_stress(
+        grid, CAStressParams(E, mu_s, sigma_s), key=key, boundary=DropAtWalls()
+    )
     return base_stress_statistics(res.base_stress_Pa)
 
 

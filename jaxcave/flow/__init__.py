@@ -28,6 +28,7 @@ from ._outputs import (
     zone_height,
     zone_width,
 )
+from ._scaling import lateral_variance, scale_n
 from ._simulate import (
     load_checkpoint,
     log_capacity_for,
@@ -63,6 +64,7 @@ __all__ = [
     "extraction_zone",
     "imz_size",
     "init_state",
+    "lateral_variance",
     "load_checkpoint",
     "log_capacity_for",
     "make_schedule",
@@ -70,6 +72,7 @@ __all__ = [
     "native_available",
     "run_period",
     "save_checkpoint",
+    "scale_n",
     "score_function_estimate",
     "simulate",
     "simulate_ensemble",

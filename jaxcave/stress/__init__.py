@@ -42,3 +42,9 @@ from ._janssen import (
     walker_distribution_factor as walker_distribution_factor,
     wall_friction_coefficient as wall_friction_coefficient,
 )
+from ._scaling import (
+    scale_coupling as scale_coupling,
+    scale_E as scale_E,
+    scale_R as scale_R,
+    transmission_length as transmission_length,
+)

@@ -34,7 +34,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
 from .._validate import is_concrete as _concrete
-from ._ca_boundary import AbstractBoundary, DropAtWalls
+from ._ca_boundary import AbstractBoundary, RenormaliseAtWalls
 from ._ca_flow import FlowCondition
 
 _OFFSETS = tuple((dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
@@ -237,7 +237,7 @@ def ca_stress(
     key: Array | None = None,
     eps: Array | None = None,
     flow: FlowCondition | None = None,
-    boundary: AbstractBoundary = DropAtWalls(),
+    boundary: AbstractBoundary = RenormaliseAtWalls(),
     clip_negative_s: bool = False,
     save_field: bool = True,
     g: float = 9.81,
@@ -255,8 +255,11 @@ def ca_stress(
             is the constant ``mu_s`` (then ``sigma_s`` must be 0).
         flow: optional :class:`FlowCondition` (relaxation R and E_min on the
             ``grid.moving`` cells). ``None``: static model.
-        boundary: :class:`DropAtWalls` (thesis), :class:`RenormaliseAtWalls` or
-            :class:`Periodic`.
+        boundary: :class:`RenormaliseAtWalls` (default: the treatment every
+            calibration of this package uses, static and during draw),
+            :class:`DropAtWalls` (the thesis's description; it loses the load
+            aimed beyond the walls, about half the base stress of the Castro et
+            al. column, see docs/stress.md) or :class:`Periodic`.
         clip_negative_s: if True, use ``max(s, 0)``: a negative exponent would
             favour the far (diagonal) targets; clipping makes such cells spread
             uniformly instead. Default False keeps Eq. 4 as written.
