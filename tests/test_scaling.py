@@ -114,3 +114,15 @@ def test_ca_stress_default_walls_are_the_calibrations():
     drop = S.ca_stress(grid, p, boundary=S.DropAtWalls()).load_N
     np.testing.assert_array_equal(np.asarray(default), np.asarray(ren))
     assert float(jnp.sum(drop[..., 0])) < 0.9 * float(jnp.sum(ren[..., 0]))
+
+
+def test_mine_scenario_uses_the_scaled_physical_model_calibration():
+    from jaxcave import scenarios as sc
+
+    stress, _, _ = sc.mine_coupling()
+    cal = sc.CALIBRATED_STRESS
+    assert float(stress.E) == pytest.approx(float(S.scale_E(E0, C0, 2.0, 200.0)))
+    assert float(stress.R) == pytest.approx(float(S.scale_R(cal["R"], C0, 2.0, 200.0)))
+    np.testing.assert_allclose(
+        stress.E_min.knots_x, 200 * np.asarray(cal["E_min_knots_m"])
+    )

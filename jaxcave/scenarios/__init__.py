@@ -20,6 +20,7 @@ from ._fines_physical_model import (
 )
 from ._flow_calibration import (
     CALIBRATED_FLOW as CALIBRATED_FLOW,
+    CALIBRATED_STRESS as CALIBRATED_STRESS,
     FIT_KG as FIT_KG,
     IMZ_OBSERVED as IMZ_OBSERVED,
     PREDICT_KG as PREDICT_KG,

@@ -214,11 +214,15 @@ def el_salvador_scenario(
 def mine_coupling(dtype=None):
     """Stress and fragmentation models of the scenario (both partly reconstructed).
 
-    - stress: :class:`jaxcave.coupled.StressCoupling` with E = 98.95 %,
-      s ~ N(4, 3) (Paper 4 Table 5), R = 0.29 (Paper 4), moving = displaced in the
-      last period, and an E_min(h) curve whose knots are the physical model's
-      (``physical_model_coupling``) scaled by 200 to mine heights (0-500 m): a
-      reconstruction, the thesis gives E_min only as a figure;
+    - stress: the project's own calibration of the 1:200 physical model (E =
+      98.95 % of Paper 4 Table 5 on its 2 cm cells, s ~ N(4, 3), R and E_min(h)
+      fitted on the isolated draw with the calibrated flow,
+      ``CALIBRATED_STRESS``), moved to the mine's 2 m cells by the cell-size rule
+      of :func:`jaxcave.stress.scale_coupling` with the model's geometric scale
+      200 (E -> 99.47 %, E_min knots 0-500 m); moving = displaced in the last
+      period. The flow keeps the mine's own n = 3.4 and m = 0.4 (Paper 5 §5;
+      ``flow.scale_n`` of our lab n gives 3.57 for these cells and d50, a check,
+      not used) and threshold 1 (the reconstructed drawpoints are one cell);
     - fragmentation: :class:`jaxcave.coupled.TravelDistanceFragmentation` with
       alpha and beta of the Paper 2 tube-test fit (``comminution.fit_r50``, fitted
       now, in mm/m and converted to m/m: applied to mine fragments it is an
@@ -242,20 +246,25 @@ def mine_coupling(dtype=None):
         psd_from_percentiles,
         sieve_series,
     )
-    from ..stress import PiecewiseLinear
+    from ..stress import PiecewiseLinear, scale_coupling
+    from ._flow_calibration import CALIBRATED_STRESS
+    from ._stress_physical_model import PHYSICAL_MODEL
 
     dt = jnp.asarray(1.0).dtype if dtype is None else dtype
-    stress = StressCoupling(
-        jnp.asarray(0.9895, dt),
-        jnp.asarray(4.0, dt),
-        jnp.asarray(3.0, dt),
-        jnp.asarray(0.29, dt),
+    cal = CALIBRATED_STRESS
+    lab = StressCoupling(
+        jnp.asarray(PHYSICAL_MODEL["E"], dt),
+        jnp.asarray(PHYSICAL_MODEL["mu_s"], dt),
+        jnp.asarray(PHYSICAL_MODEL["sigma_s"], dt),
+        jnp.asarray(cal["R"], dt),
         PiecewiseLinear(
-            jnp.asarray([0.0, 100.0, 250.0, 500.0], dt),
-            jnp.asarray([0.95, 0.9, 0.85, 0.8], dt),
+            jnp.asarray(cal["E_min_knots_m"], dt), jnp.asarray(cal["E_min_values"], dt)
         ),
         window=1,
         interval=1,
+    )
+    stress = scale_coupling(
+        lab, PHYSICAL_MODEL["cell_size_m"], EL_SALVADOR["cell_size_m"], 200.0
     )
     r50, fit = fit_r50(travel_data())
     E = EL_SALVADOR

@@ -42,6 +42,7 @@ __all__ = [
     "FIT_KG",
     "PREDICT_KG",
     "CALIBRATED_FLOW",
+    "CALIBRATED_STRESS",
     "kinematic_width",
     "isolated_draw_readings",
     "fit_isolated_draw",
@@ -56,6 +57,14 @@ PREDICT_KG = (2.8, 5.0, 8.0, 11.0, 14.6)
 #: keys; 2-core CPU dev machine, 2026-12-15). The experiment warns when its fit
 #: moves away from these by more than its standard error.
 CALIBRATED_FLOW = dict(n=6.03, m=0.0, threshold=2)
+#: R and E_min(h) (knots 0, 0.5, 1.25, 2.5 m) fitted on test 0 with the calibrated
+#: flow by ``experiments/stress_draw_strategies.py`` (default run, 2-core CPU dev
+#: machine, 2026-12-15), the walls renormalised.
+CALIBRATED_STRESS = dict(
+    R=0.354,
+    E_min_knots_m=(0.0, 0.5, 1.25, 2.5),
+    E_min_values=(0.817, 0.813, 0.853, 0.939),
+)
 
 _KIN = 3.42  # w / d50 = 3.42 sqrt(h / d50), Paper 3 Figure 7
 _SCALE = 0.01  # residuals in cm
