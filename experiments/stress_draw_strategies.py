@@ -55,6 +55,7 @@ from jaxcave.scenarios._stress_physical_model import ISOLATED_TARGETS  # noqa: E
 from jaxcave.stress import tributary_stagnant_stress  # noqa: E402
 
 OUT = pathlib.Path("results")
+IMG = pathlib.Path(__file__).resolve().parents[1] / "docs" / "img"
 FLOW = flow.FlowParams(**sc.CALIBRATED_FLOW)
 BASE_LEVELS = 10  # movement-zone plan area: columns moving in the lowest 0.2 m
 
@@ -195,9 +196,14 @@ def main():
             ax.set_title(n)
             ax.set_xlabel("mass drawn (kg)")
         axes[0].set_ylabel(r"$\sigma_v / \sigma_{v0}$")
-        fig.suptitle(f"Test {test}: {sc.STRATEGIES[test]} (CA, {n_rep} replicates)")
+        role = "fit" if test == 0 else "predict"
+        fig.suptitle(
+            f"Test {test}: {sc.STRATEGIES[test]} (CA, {n_rep} replicates; {role})"
+        )
         fig.tight_layout()
         fig.savefig(OUT / f"stress_draw_strategies_test{test}.png", dpi=120)
+        IMG.mkdir(parents=True, exist_ok=True)  # the figures of docs/stress.md
+        fig.savefig(IMG / f"stress_draw_strategies_test{test}.png", dpi=100)
         plt.close(fig)
         # table rows
         for label, probes, stat, ph, _obs, obs_text in sc.OBSERVED[test]:

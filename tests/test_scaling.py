@@ -126,3 +126,12 @@ def test_mine_scenario_uses_the_scaled_physical_model_calibration():
     np.testing.assert_allclose(
         stress.E_min.knots_x, 200 * np.asarray(cal["E_min_knots_m"])
     )
+    # the calibrated Castro et al. column with the default walls: 19.2 kPa
+    # against 19.65 measured (9.1 kPa with DropAtWalls)
+    from jaxcave.data import load_stress_static_models
+
+    m = {x.test: x for x in load_stress_static_models()}[3]
+    p = S.CAStressParams(m.E_percent_calibrated / 100, m.s_mean)
+    res = S.ca_stress(S.static_model_grid(m), p, save_field=False)
+    kPa = float(res.base_stress_Pa.mean()) / 1e3
+    assert kPa == pytest.approx(m.sigma_exp_mean_kPa, rel=0.025)
