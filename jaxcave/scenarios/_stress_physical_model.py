@@ -188,11 +188,11 @@ def physical_model_state(drawpoints: Drawpoints | None = None, schedule=None):
 
     bm = physical_model_block_model()
     dps = physical_model_drawpoints() if drawpoints is None else drawpoints
-    cell_t = PHYSICAL_MODEL["bulk_density_kg_m3"] * PHYSICAL_MODEL["cell_size_m"] ** 3
+    cell_kg = PHYSICAL_MODEL["bulk_density_kg_m3"] * PHYSICAL_MODEL["cell_size_m"] ** 3
     per_dp = (
         1
         if schedule is None
-        else int(np.max(np.asarray(schedule).sum(axis=0)) * 1000.0 / cell_t + 2)
+        else int(np.max(np.asarray(schedule).sum(axis=0)) * 1000.0 / cell_kg + 2)
     )
     cap = 16 if schedule is None else log_capacity_for(bm, schedule)
     return init_state(bm, dps, log_capacity=cap, ring=max(per_dp, 80))
