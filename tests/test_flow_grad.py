@@ -235,3 +235,33 @@ def test_score_function_estimate_validates_and_baseline_cuts_variance():
         flow.score_function_estimate(L[:1], s[:1])
     with pytest.raises(ValueError, match="baseline"):
         flow.score_function_estimate(L, s, baseline="mean")
+
+
+def test_expected_grad_batches_numpy_losses_and_resume_agree():
+    bm, dps, sched = _small_mine()
+    keys = jax.random.split(jax.random.key(2), 6)
+    p = flow.FlowParams(3.0, 0.0)
+    ref = flow.expected_grad(_waste, p, keys, bm, dps, sched)
+    bat = flow.expected_grad(_waste, p, keys, bm, dps, sched, batch_size=4)
+
+    def np_loss(st, h):
+        return float(np.asarray(h.tonnes_by_material)[:, :, 1].sum())
+
+    loop = flow.expected_grad(np_loss, p, keys, bm, dps, sched, vmap_loss=False)
+    for other in (bat, loop):
+        for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(other), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+    # resuming: the score of the first periods is subtracted (the expectation is
+    # conditional on the given states)
+    st1, _ = flow.simulate_ensemble(bm, dps, sched[:1], p, keys=keys, progress=False)
+    st2, h2 = flow.simulate_ensemble(
+        bm, dps, sched[1:], p, keys=keys, states=st1, progress=False
+    )
+    got = flow.expected_grad(_waste, p, keys, bm, dps, sched[1:], states=st1)
+    manual = flow.score_function_estimate(
+        jax.vmap(_waste)(st2, h2), st2.score - st1.score
+    )
+    np.testing.assert_allclose(float(got[1].n), float(manual[1][0]), rtol=1e-12)
+    assert np.all(np.abs(np.asarray(st1.score[:, 0])) > 0)  # something subtracted
+    with pytest.raises(ValueError, match="batch_size"):
+        flow.expected_grad(_waste, p, keys, bm, dps, sched, batch_size=0)
