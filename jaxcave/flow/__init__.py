@@ -8,7 +8,8 @@ drivers (:func:`simulate`, :func:`simulate_ensemble`, :func:`simulate_scan`,
 checkpoints) and derived outputs.
 """
 
-from ._kernel import PeriodRecord, run_period
+from ._grad import expected_grad, score_function_estimate
+from ._kernel import PathwiseGradientError, PeriodRecord, run_period
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import NativeBackendError, native_available
 from ._outputs import (
@@ -16,14 +17,18 @@ from ._outputs import (
     cumulative_dilution,
     dilution,
     dilution_entry,
+    displaced_zone,
+    displacement,
     draw_column_tonnes,
     ensemble_bands,
     extraction_log,
     extraction_zone,
+    imz_size,
     movement_zone,
     zone_height,
     zone_width,
 )
+from ._scaling import lateral_variance, scale_n
 from ._simulate import (
     load_checkpoint,
     log_capacity_for,
@@ -44,16 +49,22 @@ __all__ = [
     "FlowParams",
     "FlowState",
     "NativeBackendError",
+    "PathwiseGradientError",
     "PeriodRecord",
     "cell_markers",
     "cumulative_dilution",
     "dilution",
     "dilution_entry",
+    "displaced_zone",
+    "displacement",
     "draw_column_tonnes",
     "ensemble_bands",
+    "expected_grad",
     "extraction_log",
     "extraction_zone",
+    "imz_size",
     "init_state",
+    "lateral_variance",
     "load_checkpoint",
     "log_capacity_for",
     "make_schedule",
@@ -61,6 +72,8 @@ __all__ = [
     "native_available",
     "run_period",
     "save_checkpoint",
+    "scale_n",
+    "score_function_estimate",
     "simulate",
     "simulate_ensemble",
     "simulate_scan",

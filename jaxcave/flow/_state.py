@@ -106,11 +106,20 @@ class FlowState(eqx.Module):
     log_period: jax.Array  # int32 (L,)
     log_count: jax.Array  # int32 (): cells extracted so far
     period: jax.Array  # int32 (): index of the next period
+    # Running sum, over every random choice the rule made (every void that drew a
+    # destination, whether or not it got the cell), of [d/dn, d/dm] log p(chosen),
+    # p = Eq. 4's probability over that choice's candidates: the score of the run's
+    # likelihood, for unbiased gradients of expectations (flow.expected_grad).
+    score: jax.Array  # float (2,)
     geometry: Geometry = eqx.field(static=True)
 
 
 def init_state(
-    block_model: BlockModel, drawpoints: Drawpoints, *, log_capacity: int = 4096
+    block_model: BlockModel,
+    drawpoints: Drawpoints,
+    *,
+    log_capacity: int = 4096,
+    ring: int | None = None,
 ) -> FlowState:
     """Initial flow state of a block model (validates the drawpoints against it).
 
@@ -118,11 +127,21 @@ def init_state(
         block_model: the block model.
         drawpoints: the drawpoints (validated: inside, caved, unique, with a path).
         log_capacity: how many extracted cells the origin log can hold (static).
+        ring: void slots per drawpoint, the most voids of one drawpoint in flight
+            at once (static). Default: half the column height plus 4 per
+            footprint cell, enough when every void climbs; with a threshold > 1
+            voids wait in the column and a drawpoint whose slots are all taken
+            stops drawing until one frees, so give room for the voids the draw
+            zone holds.
 
     Returns:
         A :class:`FlowState` at period 0.
     """
     drawpoints.validate(block_model)
+    if ring is not None and not (int(ring) == ring and ring >= 1):
+        raise ValueError(
+            f"ring={ring!r}: expected an integer >= 1 (slots per drawpoint)"
+        )
     nx, ny, nz = block_model.shape
     F = max(len(fp) for fp in drawpoints.cells)
     D = len(drawpoints)
@@ -138,7 +157,7 @@ def init_state(
         footprint=F,
         # Voids of one drawpoint leave it every other sweep and climb one level per
         # sweep, so about half the column height is in flight at once.
-        ring=max(4, (nz - k0 + 1) // 2 + 4 * F),
+        ring=max(4, (nz - k0 + 1) // 2 + 4 * F) if ring is None else int(ring),
         log_capacity=int(log_capacity),
     )
     gran = np.asarray(block_model.granular)
@@ -184,5 +203,6 @@ def init_state(
         log_period=jnp.full((L,), -1, jnp.int32),
         log_count=jnp.zeros((), jnp.int32),
         period=jnp.zeros((), jnp.int32),
+        score=jnp.zeros((2,), dt),
         geometry=geo,
     )
