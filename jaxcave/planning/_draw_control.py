@@ -1,0 +1,445 @@
+"""Draw control: a pure rule that turns one period's target tonnage into tonnes
+per drawpoint, honouring height-of-draw (HOD) limits, a maximum draw rate per
+period and a strategy, with the excess carried, never lost.
+
+The rule (:func:`draw_rule`) is a function of ``(target, state) -> (tonnes,
+state, info)`` with everything in arrays, so it runs under ``jit``, ``vmap`` and
+inside ``lax.scan``: :func:`plan_schedule` scans it alone (an open-loop plan, a
+``(P, D)`` schedule that any simulator takes), :func:`controlled_scan` scans it
+together with :func:`jaxcave.flow.run_period` (closed loop: a drawpoint the
+simulator reports exhausted is closed and what it still owed goes back to the
+carried tonnes).
+
+How a period is split. The period's total ``T`` (target plus what earlier
+periods carried) is shared among the eligible drawpoints in proportion to the
+strategy's weights, each capped by its room (weighted water-filling, solved
+exactly by sorting the levels at which drawpoints saturate)::
+
+    tonnes_d = min(cap_d, lambda w_d),   sum_d tonnes_d = min(T, sum_d cap_d)
+    cap_d    = min(max_rate_d, hod_limit_d * tonnes_per_m_d - drawn_d, band_d)
+
+and ``T - sum_d tonnes_d`` is carried to the next period. ``drawn_d`` counts the
+tonnes given so far (what the simulator draws plus what it still owes: the flow
+kernel draws whole cells and carries the rest, so the HOD it reports is within
+half a cell of this one).
+
+Strategies: :class:`Uniform` (equal shares over every drawpoint),
+:class:`Sequenced` (equal shares over the drawpoints opened so far, in the order
+of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, and no
+drawpoint may get ahead of the lowest HOD of its active neighbours by more than
+``band_m``) and :class:`Scheduled` (shares in proportion to a requested split,
+e.g. a schedule's row).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.typing import ArrayLike
+
+from ..flow import FlowParams, FlowState, PeriodRecord, run_period
+
+__all__ = [
+    "AbstractStrategy",
+    "Uniform",
+    "Sequenced",
+    "UniformityBand",
+    "Scheduled",
+    "DrawControl",
+    "DrawControlState",
+    "DrawInfo",
+    "LIMIT_NAMES",
+    "init_draw_control",
+    "draw_rule",
+    "plan_schedule",
+    "controlled_scan",
+    "waterfill",
+    "open_periods_from_schedule",
+]
+
+#: ``DrawInfo.limit`` codes: what stopped a drawpoint from taking more.
+LIMIT_NAMES = ("none", "rate", "hod", "band", "closed", "not_open")
+
+
+class AbstractStrategy(eqx.Module):
+    """How a period's tonnes are shared: which drawpoints may draw, with what
+    weights, and any cap of the strategy's own."""
+
+    def eligible(self, control: DrawControl, state: DrawControlState) -> Array:
+        """Drawpoints that may draw this period (opened; not closed)."""
+        return control.open_period <= state.period
+
+    def weights(self, control, state, request) -> Array:
+        """Share weights (D,) (>= 0)."""
+        return jnp.ones_like(state.drawn_t)
+
+    def cap(self, control, state, eligible) -> Array:
+        """The strategy's own cap on this period's tonnes (D,)."""
+        return jnp.full_like(state.drawn_t, jnp.inf)
+
+
+class Uniform(AbstractStrategy):
+    """Equal shares over every drawpoint from the first period (``open_period``
+    ignored): uniform draw."""
+
+    def eligible(self, control, state):
+        return jnp.ones(state.drawn_t.shape, bool)
+
+
+class Sequenced(AbstractStrategy):
+    """Equal shares over the drawpoints opened so far: drawpoint d may draw from
+    period ``DrawControl.open_period[d]`` (sequenced opening)."""
+
+
+class UniformityBand(AbstractStrategy):
+    """Sequenced opening, and neighbours kept within a band of HOD: after the
+    period, no drawpoint's HOD exceeds the lowest HOD of its active neighbours
+    (at the start of the period) by more than ``band_m``. Since HODs only grow,
+    two active neighbours then never differ by more than ``band_m`` once they
+    are within it. A neighbour counts while it is open and not closed.
+
+    Attributes:
+        band_m: the band, m (> 0).
+        neighbours: ``(D, D)`` boolean adjacency
+            (:func:`jaxcave.planning.neighbours_within`).
+    """
+
+    band_m: Array
+    neighbours: Array
+
+    def __init__(self, band_m: ArrayLike, neighbours: ArrayLike):
+        band = np.asarray(band_m) if not isinstance(band_m, jax.core.Tracer) else None
+        if band is not None and not np.all(band > 0):
+            raise ValueError(f"band_m: expected a band > 0 m, got {band_m!r}")
+        self.band_m = jnp.asarray(band_m)
+        nb = np.asarray(neighbours, bool)
+        if nb.ndim != 2 or nb.shape[0] != nb.shape[1]:
+            raise ValueError(f"neighbours: expected (D, D) booleans, got {nb.shape}")
+        self.neighbours = jnp.asarray(nb & ~np.eye(nb.shape[0], dtype=bool))
+
+    def cap(self, control, state, eligible):
+        hod = state.drawn_t / control.tonnes_per_m
+        live = eligible & ~_closed(control, state)
+        big = jnp.asarray(jnp.inf, hod.dtype)
+        low = jnp.min(jnp.where(self.neighbours & live[None, :], hod[None, :], big), 1)
+        room = (low + self.band_m - hod) * control.tonnes_per_m
+        return jnp.maximum(room, 0.0)  # inf where no live neighbour
+
+
+class Scheduled(AbstractStrategy):
+    """Shares in proportion to the requested split of the period (the target
+    passed as a ``(D,)`` vector, e.g. a schedule row); a drawpoint opens with its
+    ``open_period`` (see :func:`DrawControl.from_schedule`)."""
+
+    def weights(self, control, state, request):
+        return jnp.maximum(request, 0.0)
+
+
+def _closed(control, state):
+    full = state.drawn_t >= control.hod_limit_m * control.tonnes_per_m
+    return full | state.closed
+
+
+class DrawControl(eqx.Module):
+    """Limits and strategy of the draw-control rule (a pytree: vmap/grad pass).
+
+    Attributes:
+        hod_limit_m: height-of-draw limit per drawpoint, m (> 0; ``inf``: none).
+        tonnes_per_m: tonnes per metre of HOD per drawpoint (tributary area x
+            in-situ density), t/m (> 0).
+        max_rate_t: most tonnes a drawpoint may get in one period (> 0; ``inf``:
+            none).
+        open_period: first period each drawpoint may draw (int; sequenced
+            opening; :class:`Uniform` ignores it).
+        strategy: an :class:`AbstractStrategy`.
+    """
+
+    hod_limit_m: Array
+    tonnes_per_m: Array
+    max_rate_t: Array
+    open_period: Array
+    strategy: AbstractStrategy
+
+    def __init__(
+        self,
+        hod_limit_m: ArrayLike,
+        tonnes_per_m: ArrayLike,
+        max_rate_t: ArrayLike = np.inf,
+        open_period: ArrayLike | None = None,
+        strategy: AbstractStrategy | None = None,
+    ):
+        tpm = np.asarray(tonnes_per_m, float)
+        D = tpm.shape[0] if tpm.ndim else None
+        if D is None:
+            raise ValueError("tonnes_per_m: expected one value per drawpoint (D,)")
+        for name, v, ok, what in (
+            ("tonnes_per_m", tpm, lambda a: a > 0, "> 0 t/m"),
+            ("hod_limit_m", np.asarray(hod_limit_m, float), lambda a: a > 0, "> 0 m"),
+            ("max_rate_t", np.asarray(max_rate_t, float), lambda a: a > 0, "> 0 t"),
+        ):
+            a = np.broadcast_to(v, (D,)) if v.ndim == 0 else v
+            if a.shape != (D,):
+                raise ValueError(f"{name}: expected ({D},) values, got {a.shape}")
+            bad = ~ok(a)
+            if np.any(bad):
+                raise ValueError(f"{name}: expected {what}, got {a[bad][:3]}")
+        op = np.zeros(D, np.int64) if open_period is None else np.asarray(open_period)
+        if op.shape != (D,) or not np.issubdtype(op.dtype, np.integer):
+            raise ValueError(
+                f"open_period: expected ({D},) integer periods, got {op.shape} "
+                f"{op.dtype}"
+            )
+        strategy = Uniform() if strategy is None else strategy
+        if not isinstance(strategy, AbstractStrategy):
+            raise ValueError(
+                f"strategy: expected Uniform(), Sequenced(), UniformityBand(...) or "
+                f"Scheduled(), got {strategy!r}"
+            )
+        if isinstance(strategy, UniformityBand) and strategy.neighbours.shape != (
+            D,
+            D,
+        ):
+            raise ValueError(
+                f"strategy.neighbours: expected ({D}, {D}), got "
+                f"{strategy.neighbours.shape}"
+            )
+        dt = jnp.asarray(1.0).dtype
+        self.tonnes_per_m = jnp.asarray(tpm, dt)
+        self.hod_limit_m = jnp.broadcast_to(jnp.asarray(hod_limit_m, dt), (D,))
+        self.max_rate_t = jnp.broadcast_to(jnp.asarray(max_rate_t, dt), (D,))
+        self.open_period = jnp.asarray(op, jnp.int32)
+        self.strategy = strategy
+
+    @property
+    def n_drawpoints(self) -> int:
+        return int(self.tonnes_per_m.shape[0])
+
+
+class DrawControlState(eqx.Module):
+    """State of the rule between periods.
+
+    Attributes:
+        drawn_t: tonnes given so far per drawpoint (D,).
+        carried_t: tonnes refused by the limits and not yet given ().
+        closed: drawpoints closed by the simulator's feedback (exhausted) (D,).
+        period: index of the next period ().
+    """
+
+    drawn_t: Array
+    carried_t: Array
+    closed: Array
+    period: Array
+
+
+class DrawInfo(eqx.Module):
+    """What the rule did in one period.
+
+    Attributes:
+        tonnes: tonnes given per drawpoint (D,).
+        target_t: the period's target (its sum for a vector target) ().
+        carried_in_t: tonnes carried into the period ().
+        carried_t: tonnes carried out of the period (refused) ().
+        cap_t: each drawpoint's room this period (D,).
+        limit: what bound each drawpoint (:data:`LIMIT_NAMES` index) (D,).
+        hod_m: HOD after the period, by tonnes given (D,).
+    """
+
+    tonnes: Array
+    target_t: Array
+    carried_in_t: Array
+    carried_t: Array
+    cap_t: Array
+    limit: Array
+    hod_m: Array
+
+
+def init_draw_control(control: DrawControl, drawn_t: ArrayLike | None = None):
+    """The rule's state before the first period (optionally with tonnes already
+    drawn per drawpoint)."""
+    D = control.n_drawpoints
+    dt = control.tonnes_per_m.dtype
+    d = jnp.zeros((D,), dt) if drawn_t is None else jnp.asarray(drawn_t, dt)
+    return DrawControlState(
+        drawn_t=d,
+        carried_t=jnp.zeros((), dt),
+        closed=jnp.zeros((D,), bool),
+        period=jnp.zeros((), jnp.int32),
+    )
+
+
+def waterfill(total: ArrayLike, weights: ArrayLike, cap: ArrayLike) -> Array:
+    """``x_d = min(cap_d, lambda w_d)`` with ``sum x = min(total, sum_{w>0} cap)``:
+    weighted shares of ``total`` under caps, exact (sort of the saturation
+    levels ``cap_d / w_d``). Drawpoints of weight 0 get nothing. Pure, jit-able."""
+    w = jnp.asarray(weights)
+    c = jnp.maximum(jnp.asarray(cap, w.dtype), 0.0)
+    T = jnp.maximum(jnp.asarray(total, w.dtype), 0.0)
+    pos = w > 0
+    ws = jnp.where(pos, w, 0.0)
+    cs = jnp.where(pos, c, 0.0)
+    r = jnp.where(pos, cs / jnp.where(pos, ws, 1.0), jnp.inf)
+    order = jnp.argsort(r)
+    rs, wo, co = r[order], ws[order], cs[order]
+    zero = jnp.zeros((1,), w.dtype)
+    c_below = jnp.concatenate([zero, jnp.cumsum(co)[:-1]])  # caps saturated before k
+    w_tail = jnp.sum(wo) - jnp.concatenate([zero, jnp.cumsum(wo)[:-1]])
+    ok_tail = w_tail > 0
+    lam = jnp.where(ok_tail, (T - c_below) / jnp.where(ok_tail, w_tail, 1.0), jnp.inf)
+    lam = jnp.where(jnp.isnan(lam), jnp.inf, lam)
+    fits = ok_tail & (lam <= rs)
+    lam_star = jnp.where(jnp.any(fits), lam[jnp.argmax(fits)], jnp.inf)
+    return jnp.where(pos, jnp.minimum(cs, lam_star * ws), 0.0)
+
+
+def draw_rule(
+    target: ArrayLike, state: DrawControlState, control: DrawControl
+) -> tuple[Array, DrawControlState, DrawInfo]:
+    """One period of draw control (pure; jit, vmap, scan).
+
+    Args:
+        target: the period's target tonnes: a scalar total, or a ``(D,)``
+            requested split (its sum is the total; :class:`Scheduled` shares by
+            it, the other strategies only use the sum).
+        state: the rule's state (:func:`init_draw_control`).
+        control: limits and strategy.
+
+    Returns:
+        ``(tonnes (D,), next_state, info)``. Every drawpoint's tonnes are within
+        its max rate, its HOD limit and its band; ``info.target_t +
+        info.carried_in_t == sum(tonnes) + info.carried_t``.
+    """
+    dt = control.tonnes_per_m.dtype
+    tgt = jnp.asarray(target, dt)
+    D = control.n_drawpoints
+    if tgt.ndim == 0:
+        request = jnp.full((D,), tgt / D)
+    elif tgt.shape == (D,):
+        request = tgt
+    else:
+        raise ValueError(f"target: expected a scalar or ({D},) tonnes, got {tgt.shape}")
+    total_target = jnp.sum(request) if tgt.ndim else tgt
+    st = control.strategy
+    opened = st.eligible(control, state)
+    closed = _closed(control, state)
+    elig = opened & ~closed
+    hod_room = jnp.maximum(
+        control.hod_limit_m * control.tonnes_per_m - state.drawn_t, 0.0
+    )
+    band = st.cap(control, state, elig)
+    cap = jnp.minimum(jnp.minimum(control.max_rate_t, hod_room), band)
+    cap = jnp.where(elig, cap, 0.0)
+    w = jnp.where(elig, st.weights(control, state, request), 0.0)
+    total = total_target + state.carried_t
+    given = waterfill(total, w, cap)
+    carried = total - jnp.sum(given)
+    # what bound each drawpoint: the smallest of its caps, where it is saturated
+    sat = given >= cap * (1.0 - 1e-12)
+    which = jnp.argmin(jnp.stack([control.max_rate_t, hod_room, band]), axis=0)
+    limit = jnp.where(sat & (cap < jnp.inf), which + 1, 0)
+    limit = jnp.where(closed, 4, jnp.where(~opened, 5, limit)).astype(jnp.int32)
+    drawn = state.drawn_t + given
+    nxt = DrawControlState(drawn, carried, state.closed, state.period + 1)
+    info = DrawInfo(
+        tonnes=given,
+        target_t=total_target,
+        carried_in_t=state.carried_t,
+        carried_t=carried,
+        cap_t=cap,
+        limit=limit,
+        hod_m=drawn / control.tonnes_per_m,
+    )
+    return given, nxt, info
+
+
+def plan_schedule(
+    targets: ArrayLike, control: DrawControl, state: DrawControlState | None = None
+) -> tuple[Array, DrawInfo, DrawControlState]:
+    """The rule over periods (``lax.scan``): the open-loop draw plan.
+
+    Args:
+        targets: ``(P,)`` totals or ``(P, D)`` requested splits.
+        control: limits and strategy.
+        state: start state (default :func:`init_draw_control`).
+
+    Returns:
+        ``(schedule (P, D), info stacked over P, final state)``; what is still
+        carried at the end is ``final_state.carried_t``.
+    """
+    st0 = init_draw_control(control) if state is None else state
+    tg = jnp.asarray(targets, control.tonnes_per_m.dtype)
+
+    def body(s, t):
+        given, s, info = draw_rule(t, s, control)
+        return s, info
+
+    final, info = jax.lax.scan(body, st0, tg)
+    return info.tonnes, info, final
+
+
+def controlled_scan(
+    flow_state: FlowState,
+    targets: ArrayLike,
+    params: FlowParams,
+    control: DrawControl,
+    *,
+    key: jax.Array,
+    state: DrawControlState | None = None,
+    backend: str = "jax",
+) -> tuple[tuple[FlowState, DrawControlState], tuple[PeriodRecord, DrawInfo]]:
+    """The rule and the flow simulator in one ``lax.scan`` (closed loop; pure).
+
+    Each period the rule gives tonnes from its state, :func:`jaxcave.flow.run_period`
+    draws them, and a drawpoint the simulator reports exhausted (its column
+    cannot deliver) is closed: the tonnes it still owes are taken back from the
+    flow state into the rule's carried tonnes, so ``sum(targets) ==
+    drawn + flow owed + carried`` at every period.
+
+    Args:
+        flow_state: from :func:`jaxcave.flow.init_state`.
+        targets: ``(P,)`` or ``(P, D)`` as :func:`plan_schedule`.
+        params: flow parameters.
+        control: limits and strategy.
+        key: the run's key (as :func:`jaxcave.flow.simulate_scan`).
+        state: the rule's start state.
+        backend: see :func:`jaxcave.flow.run_period`.
+
+    Returns:
+        ``((flow_state, rule_state), (records, infos))`` stacked over periods.
+    """
+    st0 = init_draw_control(control) if state is None else state
+    tg = jnp.asarray(targets, control.tonnes_per_m.dtype)
+
+    def body(carry, t):
+        fs, cs = carry
+        given, cs, info = draw_rule(t, cs, control)
+        fs, rec = run_period(fs, given.astype(fs.owed.dtype), params, key=key,
+                             backend=backend)  # fmt: skip
+        back = jnp.where(rec.exhausted, jnp.maximum(fs.owed, 0.0), 0.0)
+        fs = eqx.tree_at(lambda x: x.owed, fs, fs.owed - back)
+        back = back.astype(cs.drawn_t.dtype)
+        cs = DrawControlState(
+            drawn_t=cs.drawn_t - back,
+            carried_t=cs.carried_t + jnp.sum(back),
+            closed=cs.closed | rec.exhausted,
+            period=cs.period,
+        )
+        info = eqx.tree_at(
+            lambda i: (i.carried_t, i.hod_m),
+            info,
+            (cs.carried_t, cs.drawn_t / control.tonnes_per_m),
+        )
+        return (fs, cs), (rec, info)
+
+    return jax.lax.scan(body, (flow_state, st0), tg)
+
+
+def open_periods_from_schedule(schedule: ArrayLike) -> np.ndarray:
+    """First period in which each drawpoint of a ``(P, D)`` schedule draws
+    (``P`` for one that never does): the opening sequence of the schedule."""
+    s = np.asarray(schedule, float)
+    has = s > 0
+    first = np.argmax(has, axis=0)
+    return np.where(has.any(axis=0), first, s.shape[0]).astype(np.int64)
