@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxcave import flow
-from jaxcave import planning as pl
+from jaxcave import flow, planning as pl
 
 
 def _bisect_waterfill(total, w, cap):
