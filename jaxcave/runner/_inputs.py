@@ -42,6 +42,9 @@ class FlowInputs:
         params: the flow parameters.
         coupling: the coupled models (:class:`CoupledModels`) when the scenario
             has a ``[coupling]`` table, else None.
+        draw_control: with a ``[draw_control]`` table, the rule's plan (a dict,
+            :mod:`jaxcave.runner._draw_control`; ``schedule`` is then the rule's
+            tonnes), else None.
     """
 
     scenario: Scenario
@@ -57,6 +60,7 @@ class FlowInputs:
     grade_names: tuple[str, ...]
     params: flow.FlowParams
     coupling: CoupledModels | None = None
+    draw_control: dict | None = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -283,7 +287,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
             value=list(scenario.footprint_m) if field == "footprint_m" else True,
         ) from None
     params = flow.FlowParams(scenario.n, scenario.m, scenario.threshold)
-    return FlowInputs(
+    inputs = FlowInputs(
         scenario=scenario,
         table=table,
         block_model=bm,
@@ -298,3 +302,8 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         params=params,
         coupling=coupled,
     )
+    if scenario.draw_control is None:
+        return inputs
+    from ._draw_control import apply_draw_control
+
+    return apply_draw_control(inputs)  # the schedule becomes the rule's tonnes

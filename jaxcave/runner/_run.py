@@ -278,6 +278,10 @@ def _simulate_coupled(
             for k in runs[0].frag_report
             if k != "fractions"
         }
+        if inputs.draw_control is not None:  # hang-up ratios need the largest class
+            from ._draw_control import largest_fragments
+
+            frag["d_max_m"] = largest_fragments(runs, c.fragmentation)
     timings = {
         k: float(sum(r.timings[k] for r in runs)) for k in ("flow", "stress",
                                                              "fragmentation")
@@ -463,6 +467,10 @@ def write_outputs(
                 inp, result.history, sc.percentiles, frag=frag
             )
             files.append(write_csv(stage / REPORT, ens))
+        if inp.draw_control is not None:
+            from ._draw_control import write_draw_control
+
+            files += write_draw_control(result, stage)
         fields = run_fields(result) if (sc.figures or sc.fields) else None
         if sc.figures:
             from ._figures import write_figures

@@ -15,7 +15,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "bundled_scenario_path"]
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "DrawControlSpec",
+    "load_scenario",
+    "bundled_scenario_path",
+]
 
 
 class ScenarioError(ValueError):
@@ -76,6 +82,8 @@ class Scenario:
             share the bell's footprint (split by nearest drawpoint).
         cave_dxf: optional cave-shape DXF (exclusive with ``cave_surface``).
         cave_dxf_layers: the DXF layers to read (None: all).
+        draw_control: the validated ``[draw_control]`` table
+            (:class:`DrawControlSpec`), or None: the schedule is drawn as written.
     """
 
     path: Path
@@ -104,6 +112,7 @@ class Scenario:
     drawbells: bool = False
     cave_dxf: Path | None = None
     cave_dxf_layers: tuple[str, ...] | None = None
+    draw_control: DrawControlSpec | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -140,6 +149,19 @@ _SCHEMA: dict[str, frozenset[str]] = {
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
     "coupling": frozenset(),  # nested tables: checked by _coupling.parse_coupling
+    "draw_control": frozenset(
+        {
+            "strategy",
+            "hod_limit_m",
+            "max_rate_t",
+            "band_m",
+            "neighbour_radius_m",
+            "opening_width_m",
+            "drawbell_volume_m3",
+            "volume_ratio_thresholds",
+            "isolated_ui",
+        }
+    ),
 }
 _REQUIRED = ("inputs", "block_model", "flow", "dilution")
 
@@ -347,6 +369,94 @@ def load_scenario(path: str | Path) -> Scenario:
         drawbells=r.boolean("drawpoints", "drawbells", False),
         cave_dxf=cave_dxf,
         cave_dxf_layers=layers,
+        draw_control=_draw_control(r) if "draw_control" in data else None,
+    )
+
+
+# --- [draw_control] ------------------------------------------------------------
+
+#: ``[draw_control] strategy`` values (see :mod:`jaxcave.planning`).
+DRAW_STRATEGIES = ("schedule", "uniform", "sequenced", "band")
+
+
+@dataclasses.dataclass(frozen=True)
+class DrawControlSpec:
+    """The ``[draw_control]`` table: the draw-control rule applied to the
+    schedule (:mod:`jaxcave.planning`) and what the draw-control report uses.
+
+    Attributes:
+        strategy: ``"schedule"`` (the schedule's split, limits applied),
+            ``"uniform"``, ``"sequenced"`` (drawpoints open when the schedule
+            first draws them) or ``"band"`` (sequenced, neighbours within
+            ``band_m`` of HOD).
+        hod_limit_m: height-of-draw limit per drawpoint, m, or None (none).
+        max_rate_t: most tonnes per drawpoint and period, or None (none).
+        band_m: the uniformity band (strategy ``"band"``), m.
+        neighbour_radius_m: drawpoints closer than this are neighbours (Eq. 2.8's
+            UI and the band); None: 1.65 x the median nearest-drawpoint distance.
+        opening_width_m: drawpoint opening width D for the hang-up ratios, m, or
+            None (no hang-up risk reported).
+        drawbell_volume_m3: drawbell volume for the volume ratio, or None.
+        volume_ratio_thresholds: increasing thresholds of the volume ratio (the
+            thesis gives none; its Figure 3.10 is not tabulated), or None.
+        isolated_ui: UI from which a period's tonnes count as drawn in isolation
+            (for Table 1's relation; the thesis does not give it; default 1.0).
+    """
+
+    strategy: str = "schedule"
+    hod_limit_m: float | None = None
+    max_rate_t: float | None = None
+    band_m: float | None = None
+    neighbour_radius_m: float | None = None
+    opening_width_m: float | None = None
+    drawbell_volume_m3: float | None = None
+    volume_ratio_thresholds: tuple[float, ...] | None = None
+    isolated_ui: float = 1.0
+
+
+def _draw_control(r: _Reader) -> DrawControlSpec:
+    t = "draw_control"
+    strategy = r.string(t, "strategy", "schedule")
+    if strategy not in DRAW_STRATEGIES:
+        raise r.error(
+            f"{t}.strategy", f"expected one of {', '.join(DRAW_STRATEGIES)}", strategy
+        )
+    band = r.number(t, "band_m", None, gt=0.0)
+    if strategy == "band" and band is None:
+        raise r.error(f"{t}.band_m", 'missing (required with strategy = "band")')
+    if strategy != "band" and band is not None:
+        raise r.error(
+            f"{t}.band_m", f'only used with strategy = "band" (got {strategy!r})', band
+        )
+    th = r.get(t, "volume_ratio_thresholds", None)
+    if th is not None:
+        ok = (
+            isinstance(th, list)
+            and th
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in th)
+            and all(math.isfinite(v) and v > 0 for v in th)
+            and all(b > a for a, b in zip(th, th[1:], strict=False))
+        )
+        if not ok:
+            raise r.error(
+                f"{t}.volume_ratio_thresholds", "expected increasing numbers > 0", th
+            )
+        th = tuple(float(v) for v in th)
+    vol = r.number(t, "drawbell_volume_m3", None, gt=0.0)
+    if th is not None and vol is None:
+        raise r.error(
+            f"{t}.volume_ratio_thresholds", "needs draw_control.drawbell_volume_m3"
+        )
+    return DrawControlSpec(
+        strategy=strategy,
+        hod_limit_m=r.number(t, "hod_limit_m", None, gt=0.0),
+        max_rate_t=r.number(t, "max_rate_t", None, gt=0.0),
+        band_m=band,
+        neighbour_radius_m=r.number(t, "neighbour_radius_m", None, gt=0.0),
+        opening_width_m=r.number(t, "opening_width_m", None, gt=0.0),
+        drawbell_volume_m3=vol,
+        volume_ratio_thresholds=th,
+        isolated_ui=r.number(t, "isolated_ui", 1.0, gt=0.0),
     )
 
 
