@@ -62,6 +62,7 @@ nav:
       - Gravity flow: flow.md
       - Coupled flow: coupled.md
       - Fragmentation during flow: fragmentation_during_flow.md
+      - Planning relations and draw control: planning.md
   - Calibration: calibration.md
   - Data: data.md
   - Input formats: formats.md

@@ -9,6 +9,7 @@ cheap):
 - :mod:`jaxcave.comminution`: particle size distributions, the BCCM and travel breakage.
 - :mod:`jaxcave.flow`: the void-diffusion gravity-flow cellular automaton.
 - :mod:`jaxcave.coupled`: flow, stress and fragmentation acting on each other.
+- :mod:`jaxcave.planning`: draw control and the thesis's planning formulas.
 - :mod:`jaxcave.scenarios`: builders for the thesis's scenarios.
 - :mod:`jaxcave.io`: readers and writers for mine-planning formats.
 - :mod:`jaxcave.runner`: scenario files, runs and reports (the ``jaxcave`` CLI).
@@ -27,6 +28,7 @@ _SUBPACKAGES = (
     "flow",
     "io",
     "parallel",
+    "planning",
     "runner",
     "scenarios",
     "stress",
