@@ -6,6 +6,7 @@ the same layout.
 python experiments/draw_strategies.py                  # small cut, 3 replicates
 python experiments/draw_strategies.py --replicates 8   # wider bands
 python experiments/draw_strategies.py --scale 0.4      # a larger cut (slower)
+python experiments/draw_strategies.py --full           # the full grid (hours)
 
 The scenario is the El Salvador-like cut of ``jaxcave.scenarios`` (layout, ore
 column and schedule RECONSTRUCTED: the thesis gives no tables for them) with
@@ -164,12 +165,15 @@ def _isolated_zones(sc, key, params, levels_m):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scale", type=float, default=0.25, help="cut of the mine grid")
+    ap.add_argument("--full", action="store_true", help="the full grid (long)")
     ap.add_argument("--replicates", type=int, default=3)
     ap.add_argument("--band", type=float, default=5.0, help="HOD band, m")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
     args = ap.parse_args()
     t0 = time.perf_counter()
+    if args.full:
+        args.scale = 1.0
     sc = el_salvador_scenario(args.scale)
     stress, frag, finfo = mine_coupling()
     ctrls, targets, info = _controls(sc, args.band)
@@ -307,7 +311,8 @@ def _figure(out, results, plans, ctrls, labels):
         for i, name in enumerate(ctrls):
             m, lo, hi = _bands(results[name][k])
             a.bar(i, m, color=f"C{i}", alpha=0.7)
-            a.errorbar(i, m, yerr=[[m - lo], [hi - m]], color="k", capsize=4)
+            err = [[max(m - lo, 0.0)], [max(hi - m, 0.0)]]  # p10 <= mean to rounding
+            a.errorbar(i, m, yerr=err, color="k", capsize=4)
         a.set_xticks(range(len(ctrls)), list(ctrls))
         a.set_title(labels[k][0], fontsize=9)
     for i, name in enumerate(ctrls):

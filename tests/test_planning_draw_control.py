@@ -202,3 +202,35 @@ def test_controlled_scan_with_the_flow_simulator():
         drawn.sum() + float(np.asarray(fs.owed).sum()) + float(cs.carried_t),
         rtol=1e-12,
     )
+
+
+def test_controlled_scan_closes_an_exhausted_drawpoint():
+    """A drawpoint whose column runs out is closed; what it still owed returns to
+    the rule's carried tonnes (and goes to the other drawpoint), nothing lost."""
+    nx, ny, nz = 6, 3, 4
+    mat = np.zeros((nx, ny, nz), np.int32)
+    cave = np.zeros(mat.shape, bool)
+    cave[0, 1, :] = True  # drawpoint a: a single column of 4 cells
+    cave[3:, :, :] = True  # drawpoint b: a wide block
+    bm = flow.BlockModel(mat, 1000.0, np.full(mat.shape, 0.5), cave=cave, cell_size=1.0)
+    dps = flow.Drawpoints(["a", "b"], [(0, 1, 0), (4, 1, 0)])
+    ctrl = pl.DrawControl(1e3, np.full(2, 1.0), 3.0, None, pl.Uniform())
+    targets = jnp.full(6, 4.0)  # 2 t each per period; a holds 4 t in all
+    st0 = flow.init_state(bm, dps, log_capacity=200)
+    (fs, cs), (rec, info) = pl.controlled_scan(
+        st0, targets, flow.FlowParams(3.0, 0.0), ctrl, key=jax.random.key(1)
+    )
+    ex = np.asarray(rec.exhausted)
+    assert ex[:, 0].any() and not ex[:, 1].any()
+    assert bool(cs.closed[0]) and not bool(cs.closed[1])
+    first = int(np.argmax(ex[:, 0]))
+    given = np.asarray(info.tonnes)
+    assert np.all(given[first + 1 :, 0] == 0)  # closed: nothing more given to a
+    drawn = np.asarray(rec.tonnes)
+    assert drawn[:, 0].sum() == pytest.approx(4.0)  # a's whole column
+    np.testing.assert_allclose(
+        float(targets.sum()),
+        drawn.sum() + float(np.asarray(fs.owed).sum()) + float(cs.carried_t),
+        rtol=1e-12,
+    )
+    assert float(fs.owed[0]) == 0.0
