@@ -131,8 +131,11 @@ class UniformityBand(AbstractStrategy):
 
 class Scheduled(AbstractStrategy):
     """Shares in proportion to the requested split of the period (the target
-    passed as a ``(D,)`` vector, e.g. a schedule row); a drawpoint opens with its
-    ``open_period`` (see :func:`DrawControl.from_schedule`)."""
+    passed as a ``(D,)`` vector, e.g. a schedule row): tonnes refused at one
+    drawpoint go first to the others asked for tonnes in the same period, then
+    are carried, and carried tonnes are shared by the next period's requests (a
+    period that requests nothing places nothing). A drawpoint may draw from its
+    ``open_period`` (:func:`open_periods_from_schedule`)."""
 
     def weights(self, control, state, request):
         return jnp.maximum(request, 0.0)
