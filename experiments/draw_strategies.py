@@ -320,7 +320,7 @@ def _figure(out, results, plans, ctrls, labels):
         hod = np.asarray(pi.hod_m)
         ax[1, 2].plot(hod.max(1) - hod.min(1), color=f"C{i}", label=name)
         ax[1, 3].plot(g.sum(1), color=f"C{i}", label=name)
-    ax[1, 2].set_title("HOD spread max - min over drawpoints (m)", fontsize=9)
+    ax[1, 2].set_title("HOD max - min, all drawpoints (unopened: 0 m)", fontsize=9)
     ax[1, 3].set_title("tonnes given per period", fontsize=9)
     ax[1, 3].legend()
     for a in ax[1, 2:]:

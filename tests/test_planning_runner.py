@@ -38,6 +38,7 @@ def _with(toml, text):
             "needs draw_control.drawbell_volume_m3",
         ),
         ("isolated_ui = 0", "draw_control.isolated_ui", "> 0"),
+        ("swell_factor = 1.3", "draw_control.swell_factor", "[1.08, 1.16]"),
     ],
 )
 def test_bad_draw_control_values_are_one_line_errors(quiet_demo, text, field, problem):
@@ -114,6 +115,12 @@ def test_run_over_the_limits_carries_and_reports_the_excess(quiet_demo, tmp_path
         tot["drawn_mean"] + tot["owed_by_the_simulator_mean"], rel=1e-12
     )
     assert sorted(s["tonnes_per_m"]) == sorted(names)
+    # Laubscher's Eq. 2.5 on the run, with its inputs (or why not)
+    lb = s["dilution_entry_pct"]["laubscher_eq_2_5"]
+    assert lb["H_dc_m"] > 0 and lb["swell_factor"] == 1.12
+    assert "de_pct" in lb or lb["note"].startswith("not computed")
+    if "de_pct" in lb:
+        assert 0 < lb["de_pct"] <= 100 and 0 < lb["dcf"] <= 1
     # the drawpoint report's scheduled tonnes are the rule's
     with open(out / "drawpoint_report.csv") as f:
         dr = list(csv.DictReader(f))

@@ -267,6 +267,7 @@ def write_draw_control(result, stage: Path) -> list[Path]:
             f"not predicted: {iso_mean:.1f} % of the tonnes drawn in isolation lies "
             f"outside Table 1's range {lo:g}-{hi:g} %"
         )
+    laubscher = _laubscher(inp, result, drawn, plan, spec)
     owed = np.asarray(result.history.owed, float).reshape(R, P, D)[:, -1].sum(1)
     summary = {
         "strategy": spec.strategy,
@@ -299,6 +300,7 @@ def write_draw_control(result, stage: Path) -> list[Path]:
             },
             "table1_prediction": de_pred,
             "table1_note": pred_note,
+            "laubscher_eq_2_5": laubscher,
         },
         "notes": notes
         + [
@@ -314,6 +316,70 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     (stage / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
     files.append(stage / SUMMARY)
     return files
+
+
+def _laubscher(inp, result, drawn, plan, spec) -> dict:
+    """Eq. 2.5 on the run: H_dc the non-diluent column over tonnes per metre (mean
+    over drawpoints), H_iz from the movement zone of each replicate, DCF from the
+    monthly standard deviation of the tonnes drawn (Eq. 2.6)."""
+    R = drawn.shape[0]
+    bm = inp.block_model
+    gran = np.asarray(bm.granular)
+    ore = gran & ~np.isin(np.asarray(bm.material), list(inp.diluent_ids))
+    t_ore = np.where(ore, np.asarray(bm.cell_tonnes), 0.0)
+    tpm = plan["tonnes_per_m"]
+    # the non-diluent tonnes of each tributary column over its tonnes per metre
+    first = np.asarray([fp[0] for fp in inp.drawpoints.cells])
+    nx, ny, _ = bm.shape
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    d2 = (ii[..., None] - first[:, 0]) ** 2 + (jj[..., None] - first[:, 1]) ** 2
+    owner = np.argmin(d2, axis=-1)
+    h_dc = float(
+        np.mean(
+            [
+                t_ore[:, :, first[d, 2] :][owner == d].sum() / tpm[d]
+                for d in range(len(tpm))
+            ]
+        )
+    )
+    days = None
+    if inp.coupling is not None:
+        days = inp.coupling.period_days
+    elif inp.days is not None:
+        days = inp.days
+    out = {"H_dc_m": h_dc, "swell_factor": spec.swell_factor}
+    if days is None:
+        out["note"] = (
+            "not computed: the schedule has no days column (Eq. 2.6 needs months)"
+        )
+        return out
+    d_e = float(np.mean([planning.monthly_extraction_std(drawn[r], days)
+                         for r in range(R)]))  # fmt: skip
+    h_iz = [
+        planning.interaction_height(
+            flow.movement_zone(jax.tree.map(lambda x, r=r: x[r], result.states)),
+            inp.drawpoints.cells,
+            bm.cell_size,
+        )
+        for r in range(R)
+    ]
+    out.update(d_e_t=d_e, H_iz_m=float(np.nanmean(h_iz)) if np.isfinite(h_iz).any()
+               else None)  # fmt: skip
+    try:
+        dcf = float(planning.draw_control_factor(d_e))
+        out["dcf"] = dcf
+        out["de_pct"] = float(
+            planning.laubscher_dilution_entry(
+                h_dc, spec.swell_factor, out["H_iz_m"], dcf
+            )
+        )
+        out["note"] = (
+            "H_iz: lowest level where the movement zone covers 95 % of the plan "
+            "between the drawpoints; swell factor as given (default 1.12, medium)"
+        )
+    except (ValueError, TypeError) as e:
+        out["note"] = f"not computed: {e}"
+    return out
 
 
 def largest_fragments(runs, fragmentation) -> np.ndarray:

@@ -160,6 +160,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
             "drawbell_volume_m3",
             "volume_ratio_thresholds",
             "isolated_ui",
+            "swell_factor",
         }
     ),
 }
@@ -401,6 +402,8 @@ class DrawControlSpec:
             thesis gives none; its Figure 3.10 is not tabulated), or None.
         isolated_ui: UI from which a period's tonnes count as drawn in isolation
             (for Table 1's relation; the thesis does not give it; default 1.0).
+        swell_factor: sf of Laubscher's Eq. 2.5 in [1.08, 1.16] (default 1.12,
+            the thesis's "medium" fragmentation).
     """
 
     strategy: str = "schedule"
@@ -412,6 +415,7 @@ class DrawControlSpec:
     drawbell_volume_m3: float | None = None
     volume_ratio_thresholds: tuple[float, ...] | None = None
     isolated_ui: float = 1.0
+    swell_factor: float = 1.12
 
 
 def _draw_control(r: _Reader) -> DrawControlSpec:
@@ -457,7 +461,20 @@ def _draw_control(r: _Reader) -> DrawControlSpec:
         drawbell_volume_m3=vol,
         volume_ratio_thresholds=th,
         isolated_ui=r.number(t, "isolated_ui", 1.0, gt=0.0),
+        swell_factor=_swell(r, t),
     )
+
+
+def _swell(r: _Reader, t: str) -> float:
+    sf = r.number(t, "swell_factor", 1.12)
+    if not 1.08 <= sf <= 1.16:
+        raise r.error(
+            f"{t}.swell_factor",
+            "expected a swell factor in [1.08, 1.16] (thesis Eq. 2.5: coarse 1.08, "
+            "medium 1.12, fine 1.16)",
+            sf,
+        )
+    return sf
 
 
 def bundled_scenario_path(name: str = "demo") -> Path:
