@@ -268,3 +268,65 @@ def test_largest_fragment_from_classes():
     f2 = jnp.asarray([0.3, 0.3, 0.2, 0.2])
     assert float(pl.largest_fragment_m(f2, sizes)) == pytest.approx(0.2)
     assert np.isnan(float(pl.largest_fragment_m(jnp.zeros(4), sizes)))
+
+
+# --- second methods and gradients ---------------------------------------------
+
+
+def _ui_loop(t, nb):
+    """Eq. 2.8 drawpoint by drawpoint, in plain Python (the interpretation of the
+    module docstring: the group of p and its active neighbours)."""
+    D = len(t)
+    ui, sui = np.full(D, np.nan), np.full(D, np.nan)
+    for p in range(D):
+        if t[p] <= 0:
+            continue
+        nbrs = [i for i in range(D) if i != p and nb[p, i]]
+        delta = sum(1 for i in nbrs if t[i] <= 0)
+        group = [p] + [i for i in nbrs if t[i] > 0]
+        tmax = max(t[i] for i in group)
+        tmin = min(t[i] for i in group)
+        s = sum(tmax - t[i] for i in group)
+        sui[p] = 99 / 89 * (t[p] - tmin) / (tmax**2 * len(group)) * s
+        ui[p] = delta + sui[p]
+    return ui, sui
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_ui_matches_a_loop(seed):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(0, 60, (11, 2))
+    nb = pl.neighbours_within(xy, 25.0)
+    t = rng.uniform(0, 500, 11) * (rng.random(11) > 0.3)
+    ui, sui, _ = pl.uniformity_index(jnp.asarray(t), nb)
+    want_ui, want_sui = _ui_loop(t, nb)
+    np.testing.assert_allclose(np.asarray(ui), want_ui, rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(sui), want_sui, rtol=1e-13)
+
+
+def test_gradients_match_finite_differences():
+    """The relations differentiate (so they can sit inside a calibration)."""
+
+    def fd(f, x, h=1e-6):
+        return (f(x + h) - f(x - h)) / (2 * h)
+
+    de = lambda hiz: pl.laubscher_dilution_entry(100.0, 1.12, hiz, 0.8)  # noqa: E731
+    g = float(jax.grad(de)(jnp.asarray(30.0)))
+    assert g == pytest.approx(-100 * 0.8 / 112, rel=1e-12)  # d DE / d H_iz
+    assert g == pytest.approx(float(fd(de, 30.0)), rel=1e-6)
+    dd = lambda phi: pl.ellipsoid_diameter(0.5, phi)  # noqa: E731
+    assert float(jax.grad(dd)(jnp.asarray(38.0))) == pytest.approx(
+        float(fd(dd, 38.0)), rel=1e-6
+    )
+    nb = np.ones((3, 3), bool)
+    sui0 = lambda x: pl.uniformity_index(  # noqa: E731
+        jnp.stack([x, jnp.asarray(50.0), jnp.asarray(20.0)]), nb
+    )[1][0]
+    assert float(jax.grad(sui0)(jnp.asarray(100.0))) == pytest.approx(
+        float(fd(sui0, 100.0)), rel=1e-6
+    )
+    share = lambda T: pl.waterfill(  # noqa: E731
+        T, jnp.ones(3), jnp.asarray([10.0, 50.0, 50.0])
+    )[1]
+    # above the first cap the two free drawpoints split what is left: d/dT = 1/2
+    assert float(jax.grad(share)(jnp.asarray(60.0))) == pytest.approx(0.5, rel=1e-12)
