@@ -39,6 +39,11 @@ def _with(toml, text):
         ),
         ("isolated_ui = 0", "draw_control.isolated_ui", "> 0"),
         ("swell_factor = 1.3", "draw_control.swell_factor", "[1.08, 1.16]"),
+        (
+            "hod_limit_m = {DP1 = -2.0}",
+            "draw_control.hod_limit_m.DP1",
+            "expected a number > 0",
+        ),
     ],
 )
 def test_bad_draw_control_values_are_one_line_errors(quiet_demo, text, field, problem):
@@ -70,6 +75,23 @@ def test_band_plan_is_built_with_the_inputs(quiet_demo):
     np.testing.assert_allclose(
         plan["requested_t"].sum(), plan["given_t"].sum() + plan["carried_t"][-1]
     )
+
+
+def test_hod_limits_per_drawpoint(quiet_demo):
+    toml = _with(quiet_demo, "hod_limit_m = {default = 3.0, DP2 = 1.5}")
+    inp = runner.build_inputs(runner.load_scenario(toml))
+    plan = inp.draw_control
+    np.testing.assert_array_equal(plan["hod_limit_m"], [3.0, 1.5, 3.0, 3.0])
+    assert plan["hod_given_m"][:, 1].max() <= 1.5 + 1e-12
+    assert plan["hod_given_m"].max() <= 3.0 + 1e-12
+    bad = quiet_demo.with_name("bad.toml")
+    bad.write_text(
+        toml.read_text().replace("DP2 = 1.5", "DP9 = 1.5")  # not a drawpoint
+    )
+    with pytest.raises(runner.ScenarioError) as e:
+        runner.build_inputs(runner.load_scenario(bad))
+    assert e.value.field == "draw_control.hod_limit_m.DP9"
+    assert "unknown drawpoint 'DP9'" in str(e.value)
 
 
 def test_run_over_the_limits_carries_and_reports_the_excess(quiet_demo, tmp_path):

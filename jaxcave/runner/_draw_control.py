@@ -99,8 +99,9 @@ def apply_draw_control(inputs):
     }[spec.strategy]
     if spec.strategy == "band":
         strategy = planning.UniformityBand(spec.band_m, nb)
+    hod = _hod_limits(sc, spec, list(inputs.drawpoints.names))
     ctrl = planning.DrawControl(
-        np.inf if spec.hod_limit_m is None else spec.hod_limit_m,
+        hod,
         tpm,
         np.inf if spec.max_rate_t is None else spec.max_rate_t,
         planning.open_periods_from_schedule(sched),
@@ -119,9 +120,31 @@ def apply_draw_control(inputs):
         "column_t": col,
         "neighbours": nb,
         "neighbour_radius_m": float(radius),
+        "hod_limit_m": hod,
     }
     new_sched = flow.make_schedule(inputs.drawpoints, plan["given_t"])
     return dataclasses.replace(inputs, schedule=new_sched, draw_control=plan)
+
+
+def _hod_limits(sc, spec, names) -> np.ndarray:
+    """The HOD limit of each drawpoint, m (inf: none)."""
+    v = spec.hod_limit_m
+    if v is None:
+        return np.full(len(names), np.inf)
+    if not isinstance(v, dict):
+        return np.full(len(names), float(v))
+    unknown = sorted(set(v) - set(names) - {"default"})
+    if unknown:
+        from ._scenario import ScenarioError
+
+        raise ScenarioError(
+            sc.path,
+            f"unknown drawpoint {unknown[0]!r} (expected a name of "
+            f"{Path(sc.drawpoints).name} or 'default')",
+            field=f"draw_control.hod_limit_m.{unknown[0]}",
+        )
+    dflt = v.get("default", np.inf)
+    return np.asarray([v.get(n, dflt) for n in names], float)
 
 
 def _fragment_sizes(result, R, P, D):
@@ -177,8 +200,8 @@ def write_draw_control(result, stage: Path) -> list[Path]:
         "hod_given_m": plan["hod_given_m"].reshape(-1),
         "drawn_t": _nanmean(drawn).reshape(-1),
         "hod_m": _nanmean(hod).reshape(-1),
-        "hod_limit_m": np.full(P * D, np.nan if spec.hod_limit_m is None
-                               else spec.hod_limit_m),
+        "hod_limit_m": np.tile(np.where(np.isfinite(plan["hod_limit_m"]),
+                                        plan["hod_limit_m"], np.nan), P),
         "ui": _nanmean(ui).reshape(-1),
         "sui": _nanmean(sui).reshape(-1),
         "inactive_neighbours": _nanmean(delta).reshape(-1),
@@ -271,7 +294,10 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     owed = np.asarray(result.history.owed, float).reshape(R, P, D)[:, -1].sum(1)
     summary = {
         "strategy": spec.strategy,
-        "hod_limit_m": spec.hod_limit_m,
+        "hod_limit_m": {
+            n: (float(v) if np.isfinite(v) else None)
+            for n, v in zip(names, plan["hod_limit_m"], strict=True)
+        },
         "max_rate_t": spec.max_rate_t,
         "band_m": spec.band_m,
         "opening_width_m": spec.opening_width_m,

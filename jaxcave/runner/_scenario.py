@@ -390,7 +390,9 @@ class DrawControlSpec:
             ``"uniform"``, ``"sequenced"`` (drawpoints open when the schedule
             first draws them) or ``"band"`` (sequenced, neighbours within
             ``band_m`` of HOD).
-        hod_limit_m: height-of-draw limit per drawpoint, m, or None (none).
+        hod_limit_m: height-of-draw limit, m: one number for every drawpoint, a
+            mapping drawpoint name -> m (``"default"`` for the drawpoints not
+            named; without it those have no limit), or None (none).
         max_rate_t: most tonnes per drawpoint and period, or None (none).
         band_m: the uniformity band (strategy ``"band"``), m.
         neighbour_radius_m: drawpoints closer than this are neighbours (Eq. 2.8's
@@ -407,7 +409,7 @@ class DrawControlSpec:
     """
 
     strategy: str = "schedule"
-    hod_limit_m: float | None = None
+    hod_limit_m: float | Mapping[str, float] | None = None
     max_rate_t: float | None = None
     band_m: float | None = None
     neighbour_radius_m: float | None = None
@@ -453,7 +455,7 @@ def _draw_control(r: _Reader) -> DrawControlSpec:
         )
     return DrawControlSpec(
         strategy=strategy,
-        hod_limit_m=r.number(t, "hod_limit_m", None, gt=0.0),
+        hod_limit_m=_hod_limits(r, t),
         max_rate_t=r.number(t, "max_rate_t", None, gt=0.0),
         band_m=band,
         neighbour_radius_m=r.number(t, "neighbour_radius_m", None, gt=0.0),
@@ -463,6 +465,23 @@ def _draw_control(r: _Reader) -> DrawControlSpec:
         isolated_ui=r.number(t, "isolated_ui", 1.0, gt=0.0),
         swell_factor=_swell(r, t),
     )
+
+
+def _hod_limits(r: _Reader, t: str):
+    v = r.get(t, "hod_limit_m", None)
+    if not isinstance(v, dict):
+        return r.number(t, "hod_limit_m", None, gt=0.0)
+    if not v:
+        raise r.error(f"{t}.hod_limit_m", "expected a number or drawpoint = m", v)
+    out = {}
+    for name, lim in v.items():
+        f = f"{t}.hod_limit_m.{name}"
+        if isinstance(lim, bool) or not isinstance(lim, int | float):
+            raise r.error(f, "expected a number (m)", lim)
+        if not (math.isfinite(lim) and lim > 0):
+            raise r.error(f, "expected a number > 0 (m)", lim)
+        out[str(name)] = float(lim)
+    return out
 
 
 def _swell(r: _Reader, t: str) -> float:
