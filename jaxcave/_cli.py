@@ -290,6 +290,10 @@ def _cmd_check(args) -> int:
         f"{inputs.table.cell_size_m:g} m, materials {list(inputs.material_labels)}, "
         f"{D} drawpoints, {P} periods, {inputs.schedule.sum():.6g} t scheduled"
     )
+    if inputs.draw_control is not None:
+        from .runner._draw_control import draw_control_note
+
+        print(f"{sc.path}: {draw_control_note(inputs)}")
     return 0
 
 

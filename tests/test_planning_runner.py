@@ -150,3 +150,4 @@ def test_run_over_the_limits_carries_and_reports_the_excess(quiet_demo, tmp_path
     np.testing.assert_allclose(sched, get["given_t"])
     summary = json.loads((out / "summary.json").read_text())
     assert "draw_control.json" in summary["files"]
+    assert any(n.startswith("[draw_control] strategy") for n in summary["notes"])

@@ -35,7 +35,12 @@ import numpy as np
 from .. import flow, planning
 from ..io import write_csv
 
-__all__ = ["apply_draw_control", "write_draw_control", "tributary_tonnes"]
+__all__ = [
+    "apply_draw_control",
+    "draw_control_note",
+    "write_draw_control",
+    "tributary_tonnes",
+]
 
 REPORT = "draw_control_report.csv"
 PERIODS = "draw_control_periods.csv"
@@ -124,6 +129,17 @@ def apply_draw_control(inputs):
     }
     new_sched = flow.make_schedule(inputs.drawpoints, plan["given_t"])
     return dataclasses.replace(inputs, schedule=new_sched, draw_control=plan)
+
+
+def draw_control_note(inputs) -> str:
+    """One line: what the rule did to the schedule (for ``jaxcave check``/``run``)."""
+    plan, spec = inputs.draw_control, inputs.scenario.draw_control
+    req, given = plan["requested_t"].sum(), plan["given_t"].sum()
+    return (
+        f"[draw_control] strategy {spec.strategy!r}: {req:.6g} t requested, the "
+        f"rule gives {given:.6g} t, {plan['carried_t'][-1]:.6g} t carried after "
+        "the last period (draw_control_report.csv)"
+    )
 
 
 def _hod_limits(sc, spec, names) -> np.ndarray:

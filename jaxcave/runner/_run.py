@@ -468,9 +468,10 @@ def write_outputs(
             )
             files.append(write_csv(stage / REPORT, ens))
         if inp.draw_control is not None:
-            from ._draw_control import write_draw_control
+            from ._draw_control import draw_control_note, write_draw_control
 
             files += write_draw_control(result, stage)
+            notes.append(draw_control_note(inp))
         fields = run_fields(result) if (sc.figures or sc.fields) else None
         if sc.figures:
             from ._figures import write_figures
