@@ -308,25 +308,27 @@ def test_gradients_match_finite_differences():
     """The relations differentiate (so they can sit inside a calibration)."""
 
     def fd(f, x, h=1e-6):
-        return (f(x + h) - f(x - h)) / (2 * h)
+        fj = jax.jit(f)  # one compilation instead of one per eager op
+        return (fj(jnp.asarray(x + h)) - fj(jnp.asarray(x - h))) / (2 * h)
 
     de = lambda hiz: pl.laubscher_dilution_entry(100.0, 1.12, hiz, 0.8)  # noqa: E731
-    g = float(jax.grad(de)(jnp.asarray(30.0)))
+    g = float(jax.jit(jax.grad(de))(jnp.asarray(30.0)))
     assert g == pytest.approx(-100 * 0.8 / 112, rel=1e-12)  # d DE / d H_iz
     assert g == pytest.approx(float(fd(de, 30.0)), rel=1e-6)
     dd = lambda phi: pl.ellipsoid_diameter(0.5, phi)  # noqa: E731
-    assert float(jax.grad(dd)(jnp.asarray(38.0))) == pytest.approx(
+    assert float(jax.jit(jax.grad(dd))(jnp.asarray(38.0))) == pytest.approx(
         float(fd(dd, 38.0)), rel=1e-6
     )
     nb = np.ones((3, 3), bool)
     sui0 = lambda x: pl.uniformity_index(  # noqa: E731
         jnp.stack([x, jnp.asarray(50.0), jnp.asarray(20.0)]), nb
     )[1][0]
-    assert float(jax.grad(sui0)(jnp.asarray(100.0))) == pytest.approx(
+    assert float(jax.jit(jax.grad(sui0))(jnp.asarray(100.0))) == pytest.approx(
         float(fd(sui0, 100.0)), rel=1e-6
     )
     share = lambda T: pl.waterfill(  # noqa: E731
         T, jnp.ones(3), jnp.asarray([10.0, 50.0, 50.0])
     )[1]
     # above the first cap the two free drawpoints split what is left: d/dT = 1/2
-    assert float(jax.grad(share)(jnp.asarray(60.0))) == pytest.approx(0.5, rel=1e-12)
+    dshare = jax.jit(jax.grad(share))
+    assert float(dshare(jnp.asarray(60.0))) == pytest.approx(0.5, rel=1e-12)

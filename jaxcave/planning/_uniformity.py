@@ -26,6 +26,7 @@ import dataclasses
 from importlib import resources
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -75,6 +76,12 @@ def uniformity_index(
             f"neighbours: expected a ({D}, {D}) adjacency for {D} drawpoints, got "
             f"{nb.shape}"
         )
+    return _ui_core(t, nb)
+
+
+@jax.jit
+def _ui_core(t, nb):
+    D = t.shape[-1]
     nb = nb & ~jnp.eye(D, dtype=bool)
     active = t > 0
     tp = t[..., :, None]  # (..., p, 1)
