@@ -298,6 +298,10 @@ def _simulate_coupled(
             for k in runs[0].frag_report
             if k != "fractions"
         }
+        if inputs.draw_control is not None:  # hang-up ratios need the largest class
+            from ._draw_control import largest_fragments
+
+            frag["d_max_m"] = largest_fragments(runs, c.fragmentation)
     timings = {
         k: float(sum(r.timings[k] for r in runs)) for k in ("flow", "stress",
                                                              "fragmentation")
@@ -482,6 +486,12 @@ def write_outputs(
         ens = ensemble_report_columns(inp, result.history, sc.percentiles, frag=frag)
         with folder.writing(REPORT) as p:
             files.append(write_csv(p, ens))
+    if inp.draw_control is not None:
+        from ._draw_control import draw_control_note, write_draw_control
+
+        with folder.writing("draw_control_report.csv"):
+            files += write_draw_control(result, stage)
+        notes.append(draw_control_note(inp))
     fields = run_fields(result) if (sc.figures or sc.fields) else None
     if sc.figures:
         from ._figures import write_figures
