@@ -4,8 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxcave import flow
-from jaxcave import scenarios as sc
+from jaxcave import flow, scenarios as sc
 from jaxcave.scenarios._flow_calibration import residuals
 
 
