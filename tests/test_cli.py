@@ -146,7 +146,11 @@ def test_summary_hashes_files_and_fields(single_run):
         assert (out / f).is_file()
     for png in (out / "figures").glob("*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert len(list((out / "figures").glob("*.png"))) == 5
+    assert {p.name for p in (out / "figures").glob("*.png")} == {
+        "drawpoint_layout.png", "material.png", "marker_origin.png", "zones.png",
+        "dilution.png", "grade_tonnage.png", "drawn_vs_scheduled.png",
+        "hod_map.png", "dilution_entry_map.png",
+    }  # fmt: skip
     # the 3D fields: the initial material is the block model's code column
     bm = io.read_block_model_csv(sc_dir / "blocks.csv")
     v = io.read_vti(out / "fields" / "blocks.vti")
@@ -292,9 +296,9 @@ BROKEN = {
         {"demo.toml": ('material = "Rock"', 'material = "Rocks"')},
         ["demo.toml", "block_model.material", "'Rocks'"],
     ),
-    "missing block": (
-        {"blocks.csv": ("1003.0,2001.0,501.0,2.7,0.6,ore,1.2\n", "")},
-        ["blocks.csv", "missing block"],
+    "unknown rule for absent blocks": (
+        {"demo.toml": ('material = "Rock"', 'material = "Rock"\nabsent_below = "gr"')},
+        ["demo.toml", "block_model.absent_below", "'gr'"],
     ),
     "drawpoint outside": (
         {"drawpoints.csv": ("DP4,1011.0,2009.0,501.0", "DP4,1011.0,2099.0,501.0")},
@@ -360,8 +364,9 @@ def test_calibrate_travel_fits_r50(tmp_path, capsys):
     from jaxcave import comminution as cm
 
     model, _ = cm.fit_r50(cm.travel_data())
-    assert float(rows[0]["alpha_mm_per_m"]) == float(model.alpha)
-    assert float(rows[0]["beta"]) == float(model.beta)
+    # report CSVs hold 15 significant digits (docs/cli.md)
+    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(model.alpha, rel=5e-15)
+    assert float(rows[0]["beta"]) == pytest.approx(model.beta, rel=5e-15)
     assert "alpha" in capsys.readouterr().out
 
 
@@ -386,7 +391,7 @@ def test_calibrate_travel_on_a_users_files(tmp_path, capsys):
           for f in dataclasses.fields(full)[1:]),
     )  # fmt: skip
     model, _ = cm.fit_r50(sub)
-    assert float(rows[0]["alpha_mm_per_m"]) == float(model.alpha)
+    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(model.alpha, rel=5e-15)
     # a material the materials table does not know: one line, exit 2
     bad = tmp_path / "bad.csv"
     bad.write_text(src.read_text().replace("clay,", "shale,"))

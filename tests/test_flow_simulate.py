@@ -144,7 +144,18 @@ def test_derived_outputs():
     ez, mz = np.asarray(flow.extraction_zone(st)), np.asarray(flow.movement_zone(st))
     assert ez.sum() == 120 and np.all(mz[ez])  # IEZ inside IMZ
     assert flow.zone_height(mz, 2.0) >= flow.zone_height(ez, 2.0)
-    col = flow.draw_column_tonnes(bm, dps)
+    with pytest.raises(TypeError, match="half_width"):
+        flow.draw_column_tonnes(bm, dps)  # the column width is required
+    with pytest.raises(ValueError, match="half_width"):
+        flow.draw_column_tonnes(bm, dps, half_width=-1)
+    # closed form: a (2 hw + 1)^2 prism from the drawpoint level up, clipped to
+    # the grid, every cell caved and of one density
+    nz = bm.shape[2]
+    tc = float(np.asarray(bm.cell_tonnes)[0, 0, 0])
+    for hw in (0, 2):
+        col = flow.draw_column_tonnes(bm, dps, half_width=hw)
+        assert col[0] == pytest.approx((2 * hw + 1) ** 2 * nz * tc, rel=1e-12)
+    col = flow.draw_column_tonnes(bm, dps, half_width=0)
     de = flow.dilution_entry(st, 1, col)
     log = flow.extraction_log(st)
     first = np.argmax(log["material"] == 1)

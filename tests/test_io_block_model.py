@@ -122,7 +122,7 @@ def test_options(tmp_path):
     cols = {"easting": "xcoord", "density_kg_m3": "Dens_kgm3"}
     assert read_block_model_csv(path, columns=cols, cell_size=2.0).cell_size_m == 2.0
     with pytest.raises(InputError, match="missing block"):
-        read_block_model_csv(path, columns=cols, cell_size=1.0)
+        read_block_model_csv(path, columns=cols, cell_size=1.0, full=True)
     with pytest.raises(ValueError, match="unknown key"):
         read_block_model_csv(path, columns={"east": "XCOORD"})
     with pytest.raises(InputError, match="no column 'Xc'"):
@@ -176,7 +176,7 @@ CORPUS = [
 @pytest.mark.parametrize("name, line, column, value, problem", CORPUS)
 def test_broken_block_models(name, line, column, value, problem, slow):
     with pytest.raises(InputError, match=problem) as info:
-        read_block_model_csv(DATA / name, _slow=slow)
+        read_block_model_csv(DATA / name, _slow=slow, full=True)
     err = info.value
     assert isinstance(err, ValueError)
     message = str(err)

@@ -142,12 +142,20 @@ def test_bad_fields_name_file_field_and_value(tmp_path, tables, match):
 def test_write_csv_reads_back_exactly(tmp_path):
     x = np.array([0.1 + 0.2, 1 / 3, np.nan, 64.80000000000001, -0.0])
     flags = [True, False, True, True, False]
-    p = io.write_csv(tmp_path / "t.csv", {"name": list("abcde"), "x": x, "flag": flags})
+    cols = {"name": list("abcde"), "x": x, "flag": flags}
+    p = io.write_csv(tmp_path / "t.csv", cols, significant=None)
     with open(p, newline="") as f:
         rows = list(csv.DictReader(f))
     back = [float("nan") if r["x"] == "" else float(r["x"]) for r in rows]
     np.testing.assert_array_equal(back, x)  # bit-exact, NaN as an empty cell
     assert [r["flag"] for r in rows] == ["1", "0", "1", "1", "0"]
+    # the default: 15 significant digits, float noise gone, within 5e-15 relative
+    p = io.write_csv(tmp_path / "r.csv", cols)
+    with open(p, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["x"] for r in rows] == ["0.3", "0.333333333333333", "", "64.8", "-0"]
+    back = np.array([float("nan") if r["x"] == "" else float(r["x"]) for r in rows])
+    np.testing.assert_allclose(back, x, rtol=5e-15, equal_nan=True)
     with pytest.raises(ValueError, match="unequal length"):
         io.write_csv(tmp_path / "u.csv", {"a": [1], "b": [1, 2]})
 

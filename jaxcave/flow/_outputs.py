@@ -134,10 +134,36 @@ def cumulative_dilution(history: PeriodRecord, diluent, axis: int = -2):
 
 
 def draw_column_tonnes(
-    block_model: BlockModel, drawpoints: Drawpoints, half_width: int = 0
+    block_model: BlockModel, drawpoints: Drawpoints, *, half_width: int
 ) -> np.ndarray:
-    """In-situ tonnes of the draw column of each drawpoint: caved, non-air cells at
-    or above the drawpoint level within ``half_width`` cells of its footprint."""
+    """In-situ tonnes of the draw column of each drawpoint (t).
+
+    The draw column of a drawpoint is every caved, non-air cell at or above the
+    drawpoint's level whose plan position lies within ``half_width`` cells (in x
+    and in y) of a cell of its footprint: for a one-cell drawpoint a square prism
+    ``(2 * half_width + 1)`` cells wide, from the drawpoint level to the top of
+    the cave. Columns of neighbouring drawpoints overlap where ``half_width``
+    exceeds half the drawpoint spacing, so choose it from the layout: half the
+    drawpoint spacing in cells, rounded down, makes columns that tile the level.
+
+    Args:
+        block_model: the block model.
+        drawpoints: the drawpoints (footprints included).
+        half_width: required, in cells (an integer >= 0): how far the column
+            reaches out from the footprint. There is no default because the
+            dilution entry (:func:`dilution_entry`) is a percentage of this
+            column: a column one cell wide under a drawpoint that draws from a
+            wider zone gives dilution entries above 100 %.
+
+    Returns:
+        ``(D,)`` float64 tonnes.
+    """
+    if isinstance(half_width, bool) or int(half_width) != half_width or half_width < 0:
+        raise ValueError(
+            f"draw_column_tonnes: half_width={half_width!r}: expected an integer "
+            ">= 0 (cells either side of the footprint)"
+        )
+    half_width = int(half_width)
     nx, ny, nz = block_model.shape
     t = np.where(
         np.asarray(block_model.granular), np.asarray(block_model.cell_tonnes), 0
@@ -154,17 +180,32 @@ def draw_column_tonnes(
 
 
 def dilution_entry(state: FlowState, diluent, column_tonnes: np.ndarray) -> np.ndarray:
-    """Dilution entry per drawpoint (thesis Eq. 2.5's DE): the percentage of the draw
-    column extracted when diluent first reports at the drawpoint, i.e. 100 x tonnes
-    drawn before the first diluent cell / ``column_tonnes``. NaN if none reported."""
+    """Dilution entry per drawpoint (thesis Eq. 2.5's DE), in % of the draw column.
+
+    100 x the tonnes drawn at the drawpoint before its first diluent cell, divided
+    by ``column_tonnes`` (from :func:`draw_column_tonnes`, whose ``half_width``
+    defines the column; state it with the result). NaN where no diluent has
+    reported yet (the entry lies beyond what was drawn) or the column is empty.
+
+    Args:
+        state: a final :class:`FlowState` (one replicate).
+        diluent: material id(s) counted as dilution.
+        column_tonnes: ``(D,)`` in-situ tonnes of each drawpoint's column, t.
+    """
+    column_tonnes = np.asarray(column_tonnes, float)
+    D = state.geometry.n_drawpoints
+    if column_tonnes.shape != (D,):
+        raise ValueError(
+            f"dilution_entry: column_tonnes has shape {column_tonnes.shape}, "
+            f"expected ({D},): one column per drawpoint"
+        )
     log = extraction_log(state)
     dil = np.isin(log["material"], np.atleast_1d(diluent))
-    D = state.geometry.n_drawpoints
     out = np.full(D, np.nan)
     for d in range(D):
         sel = log["drawpoint"] == d
         t, isd = log["tonnes"][sel], dil[sel]
-        if isd.any():
+        if isd.any() and column_tonnes[d] > 0:
             first = int(np.argmax(isd))
             out[d] = 100.0 * t[:first].sum() / column_tonnes[d]
     return out

@@ -1,9 +1,20 @@
-"""Block model CSV: one row per block centroid, on a regular grid of cubic cells.
+"""Block model CSV: one row per block (or sub-block) centroid, on a grid of cubic cells.
 
 The grid (origin, cell size, shape) is inferred from the coordinates and checked:
 every coordinate must be ``origin + k * cell_size`` within ``GRID_TOL`` cells, the
 spacing must be the same along Easting, Northing and Elevation (jaxcave's cells are
-cubic), and every block of the box must be there exactly once.
+cubic), and no block may appear twice.
+
+Real exports (MassFlow, PCBC, GEMS) are *sparse*: only the blocks that exist are
+written. Absent blocks are kept as absent (``BlockModelTable.present``); what they
+become in a flow model (air above a plan column's highest block, a scenario rule
+below it) is the runner's choice, not the reader's. Missing values (empty cells,
+``NaN`` and the sentinels ``-99`` and ``-999``) in attribute columns are read as NaN
+and counted per column (``BlockModelTable.missing``). With block-size columns
+(``XINC``/``YINC``/``ZINC``, ``DX``/``DY``/``DZ``, ...) sub-blocks are aggregated
+to the parent (flow) cells: tonnes summed, attributes tonnage-weighted over the
+sub-blocks that have a value, the material of most tonnes. A model whose axes are
+turned (``bearing_deg``) is read in its own frame.
 """
 
 from __future__ import annotations
@@ -21,6 +32,7 @@ from ._table import (
     Table,
     find_columns,
     is_number,
+    parse_number,
     parse_numbers,
     read_csv,
 )
@@ -52,6 +64,15 @@ MASSFLOW_NUMERIC = frozenset(
     ).split()
 )
 _MAX_DENSITY_T_M3 = 25.0  # above any rock (native metals top out near 22 t/m^3)
+# Block sizes of sub-blocked exports (Datamine XINC, Vulcan/GEMS DX, ...), in m.
+SIZE_ALIASES: dict[str, tuple[str, ...]] = {
+    "size_x": ("xinc", "dx", "xsize", "size_x", "x_size", "xlen"),
+    "size_y": ("yinc", "dy", "ysize", "size_y", "y_size", "ylen"),
+    "size_z": ("zinc", "dz", "zsize", "size_z", "z_size", "zlen"),
+}
+# The absent-value sentinels of planning packages (MassFlow and GEMS write -99,
+# Datamine and Vulcan exports often -999); empty cells and NaN are missing too.
+MISSING_VALUES = (-99.0, -999.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -71,6 +92,22 @@ class BlockModelTable:
             become ``density_kg_m3``; others keep their header name.
         codes: for each text column, label -> integer code (labels sorted).
         path: the file it was read from.
+        present: ``(nx, ny, nz)`` mask of the cells the file has a block (or a
+            sub-block) in; absent cells hold NaN (numbers) and -1 (text codes).
+            None: every cell is present.
+        missing: numeric column -> number of rows (blocks or sub-blocks) whose
+            value was missing (empty, NaN, or one of the ``missing_values``
+            sentinels); those rows are left out of the cell's tonnage-weighted
+            value, and a cell with no value at all holds NaN.
+        n_rows: data rows read.
+        n_subblocked: cells made of more than one row (sub-blocks), 0 for a
+            model without block-size columns.
+        coverage: sub-block models: fraction of each cell's volume covered by
+            its sub-blocks (0 where absent); None otherwise (whole blocks).
+        bearing_deg: bearing (degrees clockwise from grid north) of the model's
+            y axis; 0 for a model whose axes are Easting and Northing. The
+            coordinates of the arrays (``origin_m``, :meth:`centroids`) are in the
+            model frame (see :meth:`to_model_frame`).
     """
 
     origin_m: tuple[float, float, float]
@@ -79,6 +116,28 @@ class BlockModelTable:
     attributes: Mapping[str, np.ndarray]
     codes: Mapping[str, Mapping[str, int]]
     path: str = ""
+    present: np.ndarray | None = None
+    missing: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    n_rows: int = 0
+    n_subblocked: int = 0
+    coverage: np.ndarray | None = None
+    bearing_deg: float = 0.0
+
+    @property
+    def n_absent(self) -> int:
+        """Cells of the box the file has no block in."""
+        if self.present is None:
+            return 0
+        return int(self.present.size - self.present.sum())
+
+    def to_model_frame(self, easting, northing):
+        """World ``(Easting, Northing)`` in m to model-frame ``(x, y)`` in m.
+
+        The model's y axis has bearing ``bearing_deg`` and its x axis
+        ``bearing_deg + 90``; both frames share the world origin (0, 0), so an
+        unrotated model's frame is the world's.
+        """
+        return _rotate(easting, northing, self.bearing_deg)
 
     def centroids(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centroid coordinates (m) along each axis: ``(nx,)``, ``(ny,)``, ``(nz,)``."""
@@ -88,8 +147,10 @@ class BlockModelTable:
         )
 
     def fractional_index(self, easting, northing, elevation) -> np.ndarray:
-        """``(point - origin) / cell_size`` per axis, shape ``(..., 3)``."""
-        p = np.stack(np.broadcast_arrays(easting, northing, elevation), axis=-1)
+        """``(point - origin) / cell_size`` per axis, shape ``(..., 3)``; the point in
+        world coordinates (turned into the model frame first)."""
+        x, y = self.to_model_frame(easting, northing)
+        p = np.stack(np.broadcast_arrays(x, y, elevation), axis=-1)
         return (np.asarray(p, np.float64) - np.asarray(self.origin_m)) / (
             self.cell_size_m
         )
@@ -119,6 +180,14 @@ class BlockModelTable:
         return np.clip(np.floor(u + 0.5), 0, n - 1).astype(np.int64)
 
 
+def _rotate(easting, northing, bearing_deg: float):
+    if bearing_deg == 0.0:
+        return np.asarray(easting, np.float64), np.asarray(northing, np.float64)
+    t = np.deg2rad(bearing_deg)
+    e, n = np.asarray(easting, np.float64), np.asarray(northing, np.float64)
+    return e * np.cos(t) - n * np.sin(t), e * np.sin(t) + n * np.cos(t)
+
+
 def _infer_spacing(values: np.ndarray) -> float | None:
     """The most common gap between sorted distinct coordinates (None if one value).
 
@@ -137,8 +206,14 @@ def _infer_spacing(values: np.ndarray) -> float | None:
     return float(keys[np.argmax(n)])  # ties go to the smaller gap
 
 
-def _grid_axis(table: Table, column: int, values: np.ndarray, h: float):
-    """Integer index of each coordinate along one axis, and the axis origin."""
+def _grid_axis(
+    table: Table, column: int, values: np.ndarray, h: float, rows=None, note=""
+):
+    """Integer index of each coordinate along one axis, and the axis origin.
+
+    ``rows``: the data-row index of each value (default: all rows in order), for
+    the error message; ``note`` is appended to it (the model frame of a turned
+    model)."""
     c0 = float(np.min(values))
     r = np.mod(values - c0 + 0.5 * h, h) - 0.5 * h
     phase = float(np.median(r))
@@ -147,12 +222,13 @@ def _grid_axis(table: Table, column: int, values: np.ndarray, h: float):
     resid = np.abs(values - o - k * h)
     off = np.flatnonzero(resid > GRID_TOL * h)
     if off.size:
-        row = int(off[0])
+        i = int(off[0])
+        row = i if rows is None else int(rows[i])
         raise table.error(
             row,
             column,
             f"off the grid: not origin {o:g} + k * cell size {h:g} m within "
-            f"{GRID_TOL:g} cells (nearest grid value {o + k[row] * h:g})",
+            f"{GRID_TOL:g} cells (nearest grid value {o + k[i] * h:g}){note}",
             table.rows[row][column],
         )
     k = k.astype(np.int64)
@@ -177,16 +253,19 @@ def _mostly_text(cells: list[str], *, slow: bool) -> bool:
     A column whose only non-numbers are numbers with a decimal comma (``0,5``) is
     numeric, so that it is reported rather than read as text codes.
     """
+    # empty cells are missing values, neither text nor numbers
     if slow:  # the reference: every cell converted
-        text = [t for t in cells if not is_number(t)]
+        text = [t for t in cells if t != "" and not is_number(t)]
         labels, n_text = set(text), len(text)
+        n_filled = sum(t != "" for t in cells)
     else:
         counts = collections.Counter(cells)
-        labels = [label for label in counts if not is_number(label)]
+        labels = [lab for lab in counts if lab != "" and not is_number(lab)]
         n_text = sum(counts[label] for label in labels)
+        n_filled = len(cells) - counts.get("", 0)
     if all(is_number(label.replace(",", ".")) for label in labels):
         return False  # decimal commas (or no text): reported by parse_numbers
-    return 2 * n_text > len(cells)
+    return 2 * n_text > n_filled
 
 
 def read_block_model_csv(
@@ -195,24 +274,44 @@ def read_block_model_csv(
     columns: Mapping[str, str] | None = None,
     cell_size: float | None = None,
     text_columns: Sequence[str] = (),
+    missing_values: Sequence[float] = MISSING_VALUES,
+    full: bool = False,
+    bearing_deg: float = 0.0,
     _slow: bool = False,
 ) -> BlockModelTable:
-    """Read a block model CSV (centroids on a regular grid) into arrays.
+    """Read a block model CSV (block or sub-block centroids) into arrays.
 
     Coordinates are matched case-insensitively by name (``Easting``/``X``/``XC``/
     ``East``, ``Northing``/``Y``/..., ``Elevation``/``Z``/``ZC``/``Elev``/``RL``).
     MassFlow's mine-block CSV reads as it is: ``SolidsDen`` (t/m^3) becomes
-    ``density_kg_m3``, the other columns keep their names. See ``docs/formats.md``.
+    ``density_kg_m3``, the other columns keep their names. Sparse files (only the
+    blocks that exist) read as they are: absent cells are marked in ``present``.
+    With block-size columns (``XINC``, ``DX``, ``XSize``, ... for each axis, m)
+    every row is a sub-block of a flow cell of the largest block size; the cell
+    gets the summed tonnes (its density is tonnes / cell volume, so in-situ tonnes
+    are kept exactly), tonnage-weighted attributes and the text label of most
+    tonnes. See ``docs/formats.md``.
 
     Args:
         path: the CSV file (comma, tab or semicolon separated; ``#`` lines skipped).
         columns: choose columns by exact header name (case-insensitive) instead of
             the aliases: keys ``"easting"``, ``"northing"``, ``"elevation"``,
-            ``"density"`` (t/m^3) or ``"density_kg_m3"``.
-        cell_size: cell edge in m; default: inferred from the coordinate spacing.
+            ``"density"`` (t/m^3), ``"density_kg_m3"``, ``"size_x"``, ``"size_y"``,
+            ``"size_z"``.
+        cell_size: cell edge in m; default: inferred from the coordinate spacing
+            (or the largest block size of a sub-blocked model).
         text_columns: columns to read as text codes even where their labels look
             like numbers. Otherwise a column is text when most of its cells are not
             numbers (then a text cell in a numeric column is an error).
+        missing_values: numbers that mean "no value" in attribute columns (default
+            -99 and -999); empty cells and NaN always do. Density and coordinates
+            never take missing values.
+        full: require every block of the box (a dense model): an absent block is
+            then an error naming the first one.
+        bearing_deg: bearing (degrees clockwise from grid north) of the model's y
+            axis, for a model whose axes are turned from Easting/Northing; the
+            file's world coordinates are turned into the model frame
+            (:meth:`BlockModelTable.to_model_frame`) before gridding.
         _slow: private: the reference per-cell path (same results and messages,
             about 5x slower), kept for ``benchmarks/io.py`` and the tests.
 
@@ -222,24 +321,139 @@ def read_block_model_csv(
     Raises:
         InputError: naming the file, line, column and value of the first problem.
     """
-    known = set(COORDINATE_ALIASES) | set(DENSITY_ALIASES)
+    known = set(COORDINATE_ALIASES) | set(DENSITY_ALIASES) | set(SIZE_ALIASES)
     for key in columns or {}:
         if key not in known:
             raise ValueError(f"columns: unknown key {key!r}; expected one of {known}")
+    if not (np.isfinite(bearing_deg)):
+        raise ValueError(f"bearing_deg={bearing_deg!r}: expected a finite angle")
+    sentinels = np.asarray([float(v) for v in missing_values], np.float64)
     table = read_csv(path, what="block model", slow=_slow)
     if not table.lines:
         raise InputError(table.path, "the block model has no blocks", line=None)
-    roles = {**COORDINATE_ALIASES, **DENSITY_ALIASES}
+    roles = {**COORDINATE_ALIASES, **DENSITY_ALIASES, **SIZE_ALIASES}
     found = find_columns(
         table, roles, required=tuple(COORDINATE_ALIASES), override=columns
     )
     if "density" in found and "density_kg_m3" in found:
         raise table.error(None, found["density_kg_m3"], "two density columns; keep one")
+    sizes_given = [r for r in SIZE_ALIASES if r in found]
+    if sizes_given and len(sizes_given) != 3:
+        lacking = [r for r in SIZE_ALIASES if r not in found]
+        raise table.error(
+            None,
+            found[sizes_given[0]],
+            f"block sizes given for {', '.join(sizes_given)} but not for "
+            f"{', '.join(lacking)}; give a size column for every axis",
+        )
     if cell_size is not None and not (np.isfinite(cell_size) and cell_size > 0):
         raise ValueError(f"cell_size={cell_size!r}: expected a length > 0 in m")
 
     axes = list(COORDINATE_ALIASES)
     coords = [parse_numbers(table, found[a], slow=_slow) for a in axes]
+    note = ""
+    if bearing_deg != 0.0:
+        coords[0], coords[1] = _rotate(coords[0], coords[1], bearing_deg)
+        note = f" (in the model frame at bearing {bearing_deg:g} deg)"
+    if sizes_given:
+        sizes = [_sizes(table, found[r], slow=_slow) for r in SIZE_ALIASES]
+        index, origin, h = _sub_block_grid(table, found, axes, coords, sizes, cell_size)
+    else:
+        sizes = None
+        index, origin, h = _block_grid(table, found, axes, coords, cell_size, note)
+    shape = tuple(int(k.max()) + 1 for k in index)
+    flat = np.ravel_multi_index(tuple(index), shape)
+    n_cells = int(np.prod(shape))
+    if sizes is None:
+        _check_duplicates(table, found, axes, flat)
+        volume = np.full(flat.size, h**3)
+    else:
+        volume = sizes[0] * sizes[1] * sizes[2]
+    counts = np.bincount(flat, minlength=n_cells)
+    present = counts > 0
+    if full and not present.all():
+        _missing_blocks(table, found, axes, present, shape, origin, h)
+
+    # weights of the tonnage-weighted aggregation: tonnes, or volume without density
+    density_col = found.get("density", found.get("density_kg_m3"))
+    rho = None
+    if density_col is not None:
+        rho = _density(table, density_col, in_t_m3="density" in found, slow=_slow)
+    weight = volume * (1.0 if rho is None else rho)
+    covered = np.bincount(flat, weights=volume, minlength=n_cells) / h**3
+    if sizes is not None:
+        _check_overlap(table, found, axes, flat, covered, h)
+
+    attributes: dict[str, np.ndarray] = {}
+    codes: dict[str, dict[str, int]] = {}
+    missing: dict[str, int] = {}
+    skip = {found[a] for a in axes} | {found[r] for r in sizes_given}
+    forced_text = {t.lower() for t in text_columns}
+    for j, name in enumerate(table.header):
+        if j in skip:
+            continue
+        if j == density_col:
+            if sizes is None:
+                grid = np.full(n_cells, np.nan)
+                grid[flat] = rho  # whole blocks: the density as written
+            else:
+                # tonnes / cell volume: the cell keeps its sub-blocks' tonnes
+                t = np.bincount(flat, weights=volume * rho, minlength=n_cells)
+                grid = np.where(present, t / h**3, np.nan)
+            attributes["density_kg_m3"] = _freeze(grid, shape)
+            continue
+        if name.lower() in forced_text:
+            values, lookup = _text_column(table, j)
+        else:
+            values = None if _slow else table.numeric(j)
+            lookup = None
+            if values is None and (
+                name.lower() not in MASSFLOW_NUMERIC
+                and _mostly_text(table.cells(j), slow=_slow)
+            ):
+                values, lookup = _text_column(table, j)
+            elif values is None or not np.all(np.isfinite(values)):
+                values = _numbers_or_missing(table, j, slow=_slow)
+        if lookup is not None:
+            codes[name] = types.MappingProxyType(lookup)
+            grid = _majority(flat, values, weight, n_cells, len(lookup))
+        else:
+            absent = ~np.isfinite(values)
+            if sentinels.size:
+                absent |= np.isin(values, sentinels)
+            if absent.any():
+                missing[name] = int(absent.sum())
+                values = np.where(absent, np.nan, values)
+            grid = _weighted_mean(flat, values, weight, n_cells, counts)
+        attributes[name] = _freeze(grid, shape)
+    if not present.all() or sizes is not None:
+        present_grid = _freeze(present, shape)
+    else:
+        present_grid = None
+    return BlockModelTable(
+        origin_m=tuple(float(o) for o in origin),
+        cell_size_m=float(h),
+        shape=shape,
+        attributes=types.MappingProxyType(attributes),
+        codes=types.MappingProxyType(codes),
+        path=table.path,
+        present=present_grid,
+        missing=types.MappingProxyType(missing),
+        n_rows=len(table.lines),
+        n_subblocked=0 if sizes is None else int((counts > 1).sum()),
+        coverage=None if sizes is None else _freeze(covered, shape),
+        bearing_deg=float(bearing_deg),
+    )
+
+
+def _freeze(values: np.ndarray, shape) -> np.ndarray:
+    grid = np.asarray(values).reshape(shape)
+    grid.flags.writeable = False
+    return grid
+
+
+def _block_grid(table, found, axes, coords, cell_size, note):
+    """Whole blocks: the cell size (given or inferred), indices and origin."""
     h = cell_size
     if h is None:
         spacing = {a: _infer_spacing(c) for a, c in zip(axes, coords, strict=True)}
@@ -262,55 +476,142 @@ def read_block_model_csv(
                 )
     index, origin = [], []
     for a, c in zip(axes, coords, strict=True):
-        k, o = _grid_axis(table, found[a], c, h)
+        k, o = _grid_axis(table, found[a], c, h, note=note)
         index.append(k)
         origin.append(o)
-    shape = tuple(int(k.max()) + 1 for k in index)
     if cell_size is None:
         # Refine the size on the longest axis (exact for exactly written spacings).
-        a = int(np.argmax(shape))
-        if shape[a] > 1:
-            h = float((coords[a].max() - coords[a].min()) / (shape[a] - 1))
-    _check_coverage(table, found, axes, index, shape, origin, h)
+        a = int(np.argmax([int(k.max()) + 1 for k in index]))
+        n = int(index[a].max()) + 1
+        if n > 1:
+            lo = coords[a][index[a] == 0][0]
+            hi = coords[a][index[a] == n - 1][0]
+            h = float((hi - lo) / (n - 1))
+    return index, origin, h
 
-    flat = np.ravel_multi_index(tuple(index), shape)
-    attributes: dict[str, np.ndarray] = {}
-    codes: dict[str, dict[str, int]] = {}
-    coordinate_columns = {found[a] for a in axes}
-    forced_text = {t.lower() for t in text_columns}
-    for j, name in enumerate(table.header):
-        if j in coordinate_columns:
-            continue
-        if j == found.get("density") or j == found.get("density_kg_m3"):
-            values = _density(table, j, in_t_m3=j == found.get("density"), slow=_slow)
-            name = "density_kg_m3"
-        elif name.lower() in forced_text:
-            values, lookup = _text_column(table, j)
-            codes[name] = types.MappingProxyType(lookup)
+
+def _sizes(table, column, *, slow):
+    values = parse_numbers(table, column, slow=slow)
+    bad = np.flatnonzero(~(values > 0))
+    if bad.size:
+        row = int(bad[0])
+        raise table.error(
+            row, column, "block size must be > 0 m", table.rows[row][column]
+        )
+    return values
+
+
+def _sub_block_grid(table, found, axes, coords, sizes, cell_size):
+    """Sub-blocks: the flow cell (the largest block, cubic), each row's cell and the
+    grid origin; a sub-block must lie inside one flow cell."""
+    names = list(SIZE_ALIASES)
+    if cell_size is None:
+        tops = [float(s.max()) for s in sizes]
+        h = tops[0]
+        if any(abs(t - h) > GRID_TOL * h for t in tops):
+            a = int(np.argmax([abs(t - h) for t in tops]))
+            raise table.error(
+                None,
+                found[names[a]],
+                "the largest blocks are not cubic (largest sizes "
+                + ", ".join(f"{t:g}" for t in tops)
+                + " m); jaxcave's flow cells are cubic: pass cell_size",
+                f"{tops[a]:g} m",
+            )
+    else:
+        h = float(cell_size)
+    index, origin = [], []
+    for a, (c, s) in enumerate(zip(coords, sizes, strict=True)):
+        col = found[axes[a]]
+        big = np.flatnonzero(np.abs(s - h) <= GRID_TOL * h)
+        if big.size:
+            _, o = _grid_axis(table, col, c[big], h, rows=big)
         else:
-            # All cells numbers: a numeric column (one conversion serves both).
-            values = None if _slow else table.numeric(j)
-            if values is None and (
-                name.lower() not in MASSFLOW_NUMERIC
-                and _mostly_text(table.cells(j), slow=_slow)
-            ):
-                values, lookup = _text_column(table, j)
-                codes[name] = types.MappingProxyType(lookup)
-            elif values is None or not np.all(np.isfinite(values)):
-                values = parse_numbers(table, j, slow=_slow)
-        grid = np.empty(int(np.prod(shape)), values.dtype)
-        grid[flat] = values
-        grid = grid.reshape(shape)
-        grid.flags.writeable = False
-        attributes[name] = grid
-    return BlockModelTable(
-        origin_m=tuple(float(o) for o in origin),
-        cell_size_m=float(h),
-        shape=shape,
-        attributes=types.MappingProxyType(attributes),
-        codes=types.MappingProxyType(codes),
-        path=table.path,
-    )
+            o = float(np.min(c - s / 2)) + h / 2
+        corner = o - h / 2
+        lo = (c - s / 2 - corner) / h
+        hi = (c + s / 2 - corner) / h
+        k = np.floor(lo + GRID_TOL).astype(np.int64)
+        straddle = np.flatnonzero((hi - k > 1 + GRID_TOL) | (s > h * (1 + GRID_TOL)))
+        if straddle.size:
+            row = int(straddle[0])
+            raise table.error(
+                row,
+                col,
+                f"sub-block of size {s[row]:g} m crosses a flow cell boundary "
+                f"(cells of {h:g} m from {corner:g} m): a sub-block must lie in one "
+                "cell of the largest block size",
+                table.rows[row][col],
+            )
+        kmin = int(k.min())
+        index.append(k - kmin)
+        origin.append(o + kmin * h)
+    return index, origin, h
+
+
+def _check_overlap(table, found, axes, flat, covered, h):
+    over = np.flatnonzero(covered > 1 + GRID_TOL)
+    if over.size:
+        cell = int(over[0])
+        rows = np.flatnonzero(flat == cell)
+        row = int(rows[-1])
+        xyz = ", ".join(table.rows[row][found[a]] for a in axes)
+        raise InputError(
+            table.path,
+            f"overlapping sub-blocks: the {rows.size} blocks of this flow cell "
+            f"({h:g} m) fill {100 * covered[cell]:.4g} % of it (first on line "
+            f"{table.lines[int(rows[0])]})",
+            line=table.lines[row],
+            column="/".join(table.header[found[a]] for a in axes),
+            value=xyz,
+        )
+
+
+def _numbers_or_missing(table: Table, column: int, *, slow: bool) -> np.ndarray:
+    """A numeric attribute column: empty cells and NaN become NaN (missing);
+    text and infinities are errors naming the cell."""
+    cells = table.cells(column)
+    out = np.empty(len(cells))
+    for row, text in enumerate(cells):
+        if text == "" or text.lower() == "nan":
+            out[row] = np.nan
+        else:
+            out[row] = parse_number(table, row, column, text)
+    return out
+
+
+def _weighted_mean(flat, values, weight, n_cells, counts):
+    """Per cell: the weighted mean of the rows with a value (NaN if none)."""
+    if values.dtype.kind != "f":
+        values = values.astype(np.float64)
+    if np.all(counts <= 1):
+        grid = np.full(n_cells, np.nan)
+        grid[flat] = values  # one row per cell: the value itself, bit for bit
+        return grid
+    ok = np.isfinite(values)
+    w = np.where(ok, weight, 0.0)
+    num = np.bincount(flat, weights=w * np.where(ok, values, 0.0), minlength=n_cells)
+    den = np.bincount(flat, weights=w, minlength=n_cells)
+    single = (counts == 1) & (den > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        grid = np.where(den > 0, num / np.where(den > 0, den, 1.0), np.nan)
+    # a cell of one block keeps its value exactly (no w * x / w rounding)
+    one = np.flatnonzero(counts[flat] == 1)
+    grid[flat[one]] = np.where(single[flat[one]], values[one], np.nan)
+    return grid
+
+
+def _majority(flat, codes, weight, n_cells, n_labels):
+    """Per cell: the text code of most tonnes (ties: the first label); -1 if absent."""
+    grid = np.full(n_cells, -1, np.int32)
+    key = flat.astype(np.int64) * n_labels + codes
+    uk, inv = np.unique(key, return_inverse=True)
+    w = np.bincount(inv.reshape(-1), weights=weight)
+    cell, code = np.divmod(uk, n_labels)
+    order = np.lexsort((code, -w, cell))
+    first = order[np.r_[True, cell[order][1:] != cell[order][:-1]]]
+    grid[cell[first]] = code[first]
+    return grid
 
 
 def _density(table: Table, column: int, *, in_t_m3: bool, slow: bool) -> np.ndarray:
@@ -332,9 +633,8 @@ def _density(table: Table, column: int, *, in_t_m3: bool, slow: bool) -> np.ndar
     return values * 1000.0 if in_t_m3 else values
 
 
-def _check_coverage(table, found, axes, index, shape, origin, h) -> None:
-    """Every block of the box exactly once: duplicates, then missing blocks."""
-    flat = np.ravel_multi_index(tuple(index), shape)
+def _check_duplicates(table, found, axes, flat) -> None:
+    """Whole blocks: no cell twice."""
     order = np.argsort(flat, kind="stable")
     sflat = flat[order]
     same = np.flatnonzero(sflat[1:] == sflat[:-1])
@@ -350,17 +650,20 @@ def _check_coverage(table, found, axes, index, shape, origin, h) -> None:
             column="/".join(table.header[found[a]] for a in axes),
             value=xyz,
         )
+
+
+def _missing_blocks(table, found, axes, present, shape, origin, h) -> None:
+    """``full=True``: name the first absent block."""
     total = int(np.prod(shape))
-    if sflat.size < total:
-        gaps = np.flatnonzero(sflat != np.arange(sflat.size))
-        first_missing = int(gaps[0]) if gaps.size else int(sflat.size)
-        ijk = np.unravel_index(first_missing, shape)
-        xyz = ", ".join(f"{o + int(k) * h:g}" for o, k in zip(origin, ijk, strict=True))
-        raise InputError(
-            table.path,
-            f"missing block(s): {total - sflat.size} of the {total} blocks of the "
-            f"{shape[0]} x {shape[1]} x {shape[2]} grid (cell {h:g} m) are absent, "
-            f"the first at cell {tuple(int(k) for k in ijk)}; the grid must be full",
-            column="/".join(table.header[found[a]] for a in axes),
-            value=xyz,
-        )
+    first_missing = int(np.flatnonzero(~present)[0])
+    ijk = np.unravel_index(first_missing, shape)
+    xyz = ", ".join(f"{o + int(k) * h:g}" for o, k in zip(origin, ijk, strict=True))
+    raise InputError(
+        table.path,
+        f"missing block(s): {total - int(present.sum())} of the {total} blocks of the "
+        f"{shape[0]} x {shape[1]} x {shape[2]} grid (cell {h:g} m) are absent, "
+        f"the first at cell {tuple(int(k) for k in ijk)}; the grid must be full "
+        "(full=True)",
+        column="/".join(table.header[found[a]] for a in axes),
+        value=xyz,
+    )

@@ -9,6 +9,14 @@ coordinate variable of block centroids in m; every field is a variable on
 shows ``z, y, x``). The classic format has no booleans or 64-bit integers: booleans
 are stored as ``int8`` (0/1) with the attribute ``jaxcave_dtype = "bool"``, int64 as
 ``int32`` (values out of int32 range are an error), and NaN stays NaN in floats.
+
+CF attributes: every variable has a ``long_name`` and, except flag variables, a
+``units`` (``"1"`` for a dimensionless number); the coordinates carry ``axis`` and
+``standard_name`` (``projection_x_coordinate``, ``projection_y_coordinate``,
+``height`` with ``positive = "up"``); floats declare ``_FillValue = NaN`` and an
+integer field with empty cells its fill value (``variables={name: {"_FillValue":
+-1}}``), so xarray masks them; categorical fields take ``flag_values`` and
+``flag_meanings`` (booleans get ``0 1`` and ``false true`` unless given).
 """
 
 from __future__ import annotations
@@ -44,6 +52,39 @@ def _storable(name: str, a: np.ndarray) -> tuple[np.ndarray, str | None]:
     )
 
 
+_STANDARD_NAMES = {
+    "easting": "projection_x_coordinate",
+    "northing": "projection_y_coordinate",
+    "elevation": "height",
+}
+
+
+def _cf_attributes(name, stored, tag, units, extra) -> dict:
+    """The CF attributes of one variable, typed like the variable where CF asks
+    (``_FillValue``, ``flag_values``)."""
+    given = dict(extra.get(name, {}))
+    out = {"long_name": str(given.pop("long_name", name.replace("_", " ")))}
+    flags = tag == "bool" or "flag_values" in given
+    if tag == "bool":
+        given.setdefault("flag_values", [0, 1])
+        given.setdefault("flag_meanings", "false true")
+    if "flag_values" in given:
+        out["flag_values"] = np.asarray(given.pop("flag_values"), stored.dtype)
+        out["flag_meanings"] = str(given.pop("flag_meanings"))
+    if name in units:
+        out["units"] = units[name]
+    elif "units" in given:
+        out["units"] = str(given.pop("units"))
+    elif not flags:
+        out["units"] = "1"
+    if stored.dtype.kind == "f":
+        out["_FillValue"] = stored.dtype.type(given.pop("_FillValue", np.nan))
+    elif "_FillValue" in given:
+        out["_FillValue"] = stored.dtype.type(given.pop("_FillValue"))
+    out.update({k: v for k, v in given.items()})
+    return out
+
+
 def write_netcdf(
     path: str | Path,
     cell_data: Mapping[str, np.ndarray],
@@ -52,6 +93,7 @@ def write_netcdf(
     cell_size_m: float,
     units: Mapping[str, str] | None = None,
     attributes: Mapping[str, str | float | int] | None = None,
+    variables: Mapping[str, Mapping[str, object]] | None = None,
 ) -> Path:
     """Write 3D block fields as a netCDF classic file (64-bit offsets).
 
@@ -62,6 +104,9 @@ def write_netcdf(
         cell_size_m: edge of the cubic blocks, m.
         units: optional name -> units string, stored as each variable's ``units``.
         attributes: optional global attributes (title, source, ...).
+        variables: optional name -> variable attributes (``long_name``,
+            ``units``, ``flag_values``, ``flag_meanings``, ``_FillValue``, ...);
+            ``long_name`` defaults to the name with spaces for underscores.
 
     Returns:
         The path written. Raises ``ValueError`` for arrays of different or non-3D
@@ -103,6 +148,11 @@ def write_netcdf(
             c[:] = float(o) + h * np.arange(n)
             c.units = "m"
             c.long_name = f"block centroid {dim}"
+            c.axis = {"easting": "X", "northing": "Y", "elevation": "Z"}[dim]
+            c.standard_name = _STANDARD_NAMES[dim]
+            if dim == "elevation":
+                c.positive = "up"
+        extra = dict(variables or {})
         for name, a in arrays.items():
             stored, tag = _storable(name, a)
             v = f.createVariable(name, stored.dtype, _DIMS)
@@ -110,8 +160,8 @@ def write_netcdf(
             v[:] = np.ascontiguousarray(np.transpose(stored, (2, 1, 0)))
             if tag is not None:
                 v.jaxcave_dtype = tag
-            if name in units:
-                v.units = units[name]
+            for key, value in _cf_attributes(name, stored, tag, units, extra).items():
+                setattr(v, key, value)
         ok = True
     finally:
         f.close()

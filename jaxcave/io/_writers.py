@@ -1,9 +1,10 @@
 """Writers for run outputs: report tables as CSV, 3D fields as VTK ImageData.
 
-CSV: plain comma-separated text with one header line; floats are written with the
-shortest representation that reads back to the same float64 (``repr``), so sums
-re-read from a report equal the simulator's to the last bit; NaN (nothing drawn) is
-an empty cell.
+CSV: plain comma-separated text with one header line; floats are written with 15
+significant digits (``%.15g``: the float64 value within a relative 5e-15, without
+float noise such as ``151.20000000000002``), or exactly (``significant=None``:
+``repr``, the shortest text that reads back to the same float64); NaN (nothing
+drawn) is an empty cell.
 
 VTK: the XML ImageData format (``.vti``) that ParaView opens directly, written by
 `pyevtk <https://github.com/pyscience-projects/pyevtk>`_ (the small, NumPy-only
@@ -26,7 +27,12 @@ import numpy as np
 __all__ = ["write_csv", "write_vti", "read_vti"]
 
 
-def _cell(v) -> str:
+# significant digits of the floats of every report CSV: the decimal digits a
+# float64 always holds (DBL_DIG), so float noise such as 151.20000000000002 goes
+CSV_SIGNIFICANT = 15
+
+
+def _cell(v, significant: int | None = CSV_SIGNIFICANT) -> str:
     if isinstance(v, str):
         return v
     if isinstance(v, bool | np.bool_):
@@ -34,16 +40,27 @@ def _cell(v) -> str:
     if isinstance(v, int | np.integer):
         return str(int(v))
     f = float(v)
-    return "" if math.isnan(f) else repr(f)
+    if math.isnan(f):
+        return ""
+    if significant is None or not math.isfinite(f):
+        return repr(f)
+    return f"{f:.{significant}g}"
 
 
-def write_csv(path: str | Path, columns: Mapping[str, Sequence]) -> Path:
+def write_csv(
+    path: str | Path,
+    columns: Mapping[str, Sequence],
+    *,
+    significant: int | None = CSV_SIGNIFICANT,
+) -> Path:
     """Write equal-length columns as a CSV table.
 
     Args:
         path: the output file.
-        columns: header name -> values (strings, integers, booleans as 0/1, floats
-            written exactly; NaN as an empty cell).
+        columns: header name -> values (strings, integers, booleans as 0/1, floats;
+            NaN as an empty cell).
+        significant: significant digits of the floats (default 15); None writes
+            them exactly (``repr``, bit for bit on reading back).
 
     Returns:
         The path written. Raises ``ValueError`` for columns of unequal length.
@@ -58,7 +75,7 @@ def write_csv(path: str | Path, columns: Mapping[str, Sequence]) -> Path:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(names)
         for r in range(n_rows):
-            w.writerow([_cell(columns[n][r]) for n in names])
+            w.writerow([_cell(columns[n][r], significant) for n in names])
     return path
 
 

@@ -2,7 +2,14 @@
 
 Vertical sections are Easting-Elevation planes through the row of blocks holding
 the most drawpoints; plan views are Easting-Northing planes a quarter of the model
-height above the drawpoint level. Both are stated in each figure's title.
+height above the drawpoint level. Both are stated in each figure's title. Every
+colour is labelled: a colour bar with its quantity and unit, or a legend entry
+(solid rock, air and empty cells each have their own colour).
+
+Planners' figures: ``grade_tonnage.png`` (tonnes drawn above a cut-off grade and
+their mean grade, per drawpoint and for the mine), ``drawn_vs_scheduled.png``
+(tonnes per period), ``hod_map.png`` (height of draw at the end of each period) and
+``dilution_entry_map.png``.
 """
 
 from __future__ import annotations
@@ -52,20 +59,51 @@ def _show(ax, inputs, field, j, k, view, **kw):
     return im
 
 
+# cell states that hold no material, each with its own colour (material_codes)
+_STATES = (("solid rock", "dimgrey"), ("air", "lightskyblue"), ("empty", "white"))
+_ROCK, _AIR, _EMPTY = -1, -2, -3
+
+
+def material_codes(inputs: FlowInputs, fields: dict, states=None) -> tuple:
+    """Material ids before and after the draw with the cells that hold no material
+    coded ``-1`` solid rock, ``-2`` air, ``-3`` empty (a void or an air gap left by
+    the draw); after the draw from replicate 0 of ``states``."""
+    from .. import flow
+
+    bm = inputs.block_model
+    cave, air = np.asarray(bm.cave), np.asarray(bm.air)
+    before = np.where(cave, np.asarray(fields["material"]), _ROCK)
+    before = np.where(cave & air, _AIR, before)
+    after = np.asarray(fields["material_final"]).copy()
+    if states is not None:
+        import jax
+
+        cm = np.asarray(flow.cell_markers(jax.tree.map(lambda x: x[0], states)))
+        after = np.where(cm == flow.ROCK, _ROCK, after)
+        after = np.where(cm == flow.AIR, _AIR, after)
+        after = np.where((cm == flow.VOID) | (cm == flow.GAP), _EMPTY, after)
+    else:
+        after = np.where(after < 0, _EMPTY, after)
+        after = np.where(~cave, _ROCK, after)
+    return before.astype(int), after.astype(int)
+
+
 def _material_plot(ax, inputs, mat, j, k, view, title):
     from matplotlib import colors
 
-    labels = inputs.material_labels
+    labels = list(inputs.material_labels)
+    n = len(_STATES)
+    # codes -3..-1 then the materials: one colour and one colour-bar tick each
     cmap = colors.ListedColormap(
-        [f"C{m % 10}" for m in range(len(labels))]
-    ).with_extremes(under="lightgrey")
-    masked = np.where(mat >= 0, mat, -1).astype(float)
+        [c for _, c in _STATES[::-1]] + [f"C{m % 10}" for m in range(len(labels))]
+    )
     im = _show(
-        ax, inputs, masked, j, k, view, title=title, cmap=cmap,
-        vmin=-0.5, vmax=len(labels) - 0.5,
+        ax, inputs, np.asarray(mat, float), j, k, view, title=title, cmap=cmap,
+        vmin=-n - 0.5, vmax=len(labels) - 0.5,
     )  # fmt: skip
-    cb = ax.figure.colorbar(im, ax=ax, ticks=range(len(labels)), shrink=0.8)
-    cb.ax.set_yticklabels(labels)
+    cb = ax.figure.colorbar(im, ax=ax, ticks=range(-n, len(labels)), shrink=0.8)
+    cb.ax.set_yticklabels([s for s, _ in _STATES[::-1]] + labels)
+    cb.set_label("material")
 
 
 def _footprint_outlines(ax, inputs):
@@ -91,6 +129,9 @@ def write_figures(
     out: Path,
     *,
     probes: dict | None = None,
+    summary=None,
+    history=None,
+    states=None,
 ) -> list:
     """Write the figures into ``out`` and return their paths.
 
@@ -102,6 +143,11 @@ def write_figures(
         out: the folder.
         probes: coupled runs with stress: the extraction-level probe series
             (``names``, ``period``, ``mass_drawn_t``, ``ratio`` (T, n)).
+        summary: the per-drawpoint summary (:class:`._report.DrawpointSummary`):
+            adds the HOD and dilution-entry maps.
+        history: the run's history ``(R, P, D)``: adds drawn vs scheduled tonnes.
+        states: the final states (batched): adds the grade-tonnage curves and
+            tells solid rock, air and empty cells apart after the draw.
     """
     import matplotlib
 
@@ -114,7 +160,8 @@ def write_figures(
     paths = []
 
     def save(fig, name):
-        fig.tight_layout()
+        if fig.get_layout_engine() is None:  # constrained layouts lay out alone
+            fig.tight_layout()
         p = out / name
         fig.savefig(p, dpi=110)
         plt.close(fig)
@@ -123,9 +170,10 @@ def write_figures(
     # drawpoint layout on the drawpoint level
     fig, ax = plt.subplots(figsize=(6, 4.5))
     k0 = int(min(fp[0][2] for fp in inputs.drawpoints.cells))
+    before, after = material_codes(inputs, fields, states)
     _material_plot(
-        ax, inputs, np.where(fields["cave"], fields["material"], -1), j, k0, "plan",
-        "drawpoint layout and footprints on the material (grey: solid rock)",
+        ax, inputs, before, j, k0, "plan",
+        "drawpoint layout and footprints on the material",
     )  # fmt: skip
     _footprint_outlines(ax, inputs)
     for r in inputs.records:
@@ -135,10 +183,10 @@ def write_figures(
     save(fig, "drawpoint_layout.png")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-    for col, (key, when) in enumerate(
+    for col, (_key, when) in enumerate(
         [("material", "before"), ("material_final", "after")]
     ):
-        mat = np.where(fields["cave"], fields[key], -1) if col == 0 else fields[key]
+        mat = before if col == 0 else after
         for row, view in enumerate(("section", "plan")):
             _material_plot(
                 axes[row, col], inputs, mat, j, k, view, f"material {when} the draw"
@@ -146,12 +194,8 @@ def write_figures(
             )  # fmt: skip
     save(fig, "material.png")
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, view in zip(axes, ("section", "plan"), strict=True):
-        im = _show(ax, inputs, fields["origin_elevation_m"], j, k, view,
-                   title="original elevation of the material now here (m)",
-                   cmap="viridis")  # fmt: skip
-        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4))
+    _origin_plot(fig, axes, inputs, fields, after, j, k, R)
     save(fig, "marker_origin.png")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
@@ -167,7 +211,7 @@ def write_figures(
                 axes[row, col], inputs, fields[key], j, k, view,
                 title=f"{name}: {what}", cmap="magma", vmin=0, vmax=1,
             )  # fmt: skip
-            fig.colorbar(im, ax=axes[row, col], shrink=0.8)
+            fig.colorbar(im, ax=axes[row, col], shrink=0.8, label=what)
     save(fig, "zones.png")
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
@@ -188,9 +232,218 @@ def write_figures(
     ax.legend(fontsize=8)
     save(fig, "dilution.png")
 
+    if history is not None:
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        _drawn_vs_scheduled(ax, inputs, history, bands["percentiles"])
+        save(fig, "drawn_vs_scheduled.png")
+    if states is not None and inputs.grade_names:
+        fig = _grade_tonnage(plt, inputs, states)
+        save(fig, "grade_tonnage.png")
+    if summary is not None:
+        fig = _hod_maps(plt, inputs, summary)
+        save(fig, "hod_map.png")
+        fig, ax = plt.subplots(figsize=(6.5, 4.8))
+        _dilution_entry_map(ax, inputs, summary)
+        save(fig, "dilution_entry_map.png")
     if "sigma_v_MPa" in fields:
         _stress_figures(inputs, fields, probes, j, k, R, plt, save)
     return paths
+
+
+def _origin_plot(fig, axes, inputs, fields, after, j, k, R):
+    """Original elevation of the material in each cell; cells with no material
+    (solid rock, air, empty) drawn in their own labelled colours underneath."""
+    from matplotlib import colors
+    from matplotlib.patches import Patch
+
+    codes = np.where(after < 0, after, np.nan).astype(float)
+    cmap = colors.ListedColormap([c for _, c in _STATES[::-1]])
+    rep = "" if R == 1 else " (replicate 0)"
+    for ax, view in zip(axes, ("section", "plan"), strict=True):
+        _show(ax, inputs, codes, j, k, view, title="", cmap=cmap, vmin=-3.5,
+              vmax=-0.5)  # fmt: skip
+        im = _show(
+            ax, inputs, fields["origin_elevation_m"], j, k, view,
+            title=f"original elevation of the material now here{rep}",
+            cmap="viridis",
+        )  # fmt: skip
+        fig.colorbar(im, ax=ax, shrink=0.8, label="original elevation (m)")
+    fig.legend(
+        handles=[Patch(fc=c, ec="k", lw=0.5, label=f"no material: {n}")
+                 for n, c in _STATES],
+        fontsize=8, loc="lower center", ncol=3,
+    )  # fmt: skip
+    fig.subplots_adjust(bottom=0.2)
+
+
+def _period_labels(inputs) -> list[str]:
+    return [str(p) for p in inputs.periods]
+
+
+def _drawn_vs_scheduled(ax, inputs, history, percentiles):
+    """Mine tonnes per period: scheduled and drawn (ensembles: mean, with the
+    outer percentiles as an error bar)."""
+    t = np.asarray(history.tonnes, float).sum(axis=-1)  # (R, P)
+    R, P = t.shape
+    x = np.arange(P)
+    sched = inputs.schedule.sum(axis=1)
+    ax.bar(x - 0.2, sched, 0.4, color="lightgrey", ec="k", lw=0.5, label="scheduled")
+    mean = t.mean(axis=0)
+    if R > 1:
+        lo = np.percentile(t, percentiles[0], axis=0)
+        hi = np.percentile(t, percentiles[-1], axis=0)
+        err = np.stack([mean - lo, hi - mean])
+        label = (
+            f"drawn (mean of {R} replicates; bars p{percentiles[0]:g}-"
+            f"p{percentiles[-1]:g})"
+        )
+        ax.bar(x + 0.2, mean, 0.4, yerr=err, color="C0", label=label, capsize=2)
+    else:
+        ax.bar(x + 0.2, mean, 0.4, color="C0", label="drawn")
+    ax.set_xticks(x, _period_labels(inputs), rotation=0 if P <= 12 else 90)
+    ax.set_xlabel("period (as in the schedule)")
+    ax.set_ylabel("tonnes, all drawpoints (t)")
+    short = sched - mean
+    worst = int(np.argmax(short)) if P else 0
+    note = (
+        f"; largest shortfall {short[worst]:.4g} t in period {inputs.periods[worst]}"
+        if P and short[worst] > 0.5 * float(np.min(inputs.table.cell_size_m**3))
+        else ""
+    )
+    ax.set_title(f"drawn vs scheduled tonnes per period{note}", fontsize=9)
+    ax.legend(fontsize=8)
+
+
+def _grade_tonnage(plt, inputs, states):
+    """Grade-tonnage curves of what was drawn (replicate 0): for each cut-off
+    grade, the tonnes drawn at or above it (per drawpoint and for the mine) and
+    the mean grade of those tonnes (mine). Cells of unknown grade are left out."""
+    import jax
+
+    from .. import flow
+    from ._sparse import known_name
+
+    st = jax.tree.map(lambda x: x[0], states)
+    log = flow.extraction_log(st)
+    names = tuple(inputs.block_model.attributes)
+    attrs = np.asarray(st.parcel_attributes)
+    G = len(inputs.grade_names)
+    fig, axes = plt.subplots(1, G, figsize=(6.5 * G, 4.6), squeeze=False)
+    R = np.shape(states.grid)[0]
+    for ax, g in zip(axes[0], inputs.grade_names, strict=True):
+        grade = attrs[names.index(g)][log["marker"]]
+        ok = np.ones(grade.shape, bool)
+        if g in inputs.grade_gaps:
+            ok = attrs[names.index(known_name(g))][log["marker"]] > 0
+        t, grade, dp = log["tonnes"][ok], grade[ok], log["drawpoint"][ok]
+        if t.size == 0:
+            ax.set_axis_off()
+            ax.text(0.5, 0.5, f"{g}: nothing of known grade drawn", ha="center")
+            continue
+        cut = np.linspace(grade.min(), grade.max(), 60)
+        for d, name in enumerate(inputs.drawpoints.names):
+            sel = dp == d
+            above = [(t[sel] * (grade[sel] >= c)).sum() for c in cut]
+            ax.plot(cut, above, "-", lw=1, color=f"C{d % 10}", label=name)
+        mine = np.array([(t * (grade >= c)).sum() for c in cut])
+        ax.plot(cut, mine, "k-", lw=2, label="mine")
+        ax.set_xlabel(f"cut-off {g}")
+        ax.set_ylabel("tonnes drawn at or above the cut-off (t)")
+        ax2 = ax.twinx()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.array([(t * grade)[grade >= c].sum() for c in cut]) / mine
+        ax2.plot(cut, mean, "k--", lw=1.5, label=f"mine: mean {g} above cut-off")
+        ax2.set_ylabel(f"mean {g} of the tonnes above the cut-off")
+        rep = "" if R == 1 else ", replicate 0"
+        unk = "" if g not in inputs.grade_gaps else "; cells of unknown grade left out"
+        ax.set_title(f"grade-tonnage of the material drawn ({g}{rep}{unk})", fontsize=9)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower left")
+    return fig
+
+
+def _footprint_image(inputs, values) -> np.ndarray:
+    """A plan image (nx, ny) with each drawpoint's footprint cells set to its value
+    (NaN elsewhere)."""
+    nx, ny, _ = inputs.block_model.shape
+    img = np.full((nx, ny), np.nan)
+    for d, fp in enumerate(inputs.drawpoints.cells):
+        for i, j, _ in fp:
+            img[i, j] = values[d]
+    return img
+
+
+def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt):
+    t = inputs.table
+    img = _footprint_image(inputs, values)
+    ax.set_facecolor("whitesmoke")
+    im = ax.imshow(
+        img.T, origin="lower", extent=_extent(inputs, 0, 1), interpolation="nearest",
+        cmap=cmap, vmin=vmin, vmax=vmax,
+    )  # fmt: skip
+    for r, v in zip(inputs.records, values, strict=True):
+        ax.plot(r.easting_m, r.northing_m, "k^", ms=5)
+        txt = "-" if not np.isfinite(v) else fmt.format(v)
+        ax.annotate(f"{r.name}\n{txt}", (r.easting_m, r.northing_m), xytext=(3, 3),
+                    textcoords="offset points", fontsize=6)  # fmt: skip
+    ax.set_xlabel(_NAMES[0])
+    ax.set_ylabel(_NAMES[1])
+    ax.xaxis.set_major_locator(MaxNLocator(5))
+    del t
+    return im
+
+
+def _hod_maps(plt, inputs, summary):
+    """HOD (% of the draw column) at the end of each period, one plan panel each
+    (at most 12: evenly chosen periods, named in the panel titles)."""
+    hod = np.nanmean(summary.per_replicate["hod_pct_by_period"], axis=0)  # (P, D)
+    P = hod.shape[0]
+    show = np.unique(np.linspace(0, P - 1, min(P, 12)).round().astype(int))
+    ncol = min(4, show.size)
+    nrow = -(-show.size // ncol)
+    fig, axes = plt.subplots(
+        nrow, ncol, figsize=(3.6 * ncol + 1.2, 3.2 * nrow), squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    top = max(100.0, float(np.nanmax(hod))) if np.isfinite(hod).any() else 100.0
+    im = None
+    for ax, p in zip(axes.flat, show, strict=False):
+        im = _plan_values(ax, inputs, hod[p], "YlOrRd", 0.0, top, "{:.0f} %")
+        ax.set_title(f"end of period {inputs.periods[p]}", fontsize=8)
+    for ax in list(axes.flat)[show.size :]:
+        ax.set_axis_off()
+    R = summary.per_replicate["hod_pct_by_period"].shape[0]
+    d = summary.definition
+    fig.suptitle(
+        "height of draw (HOD, % of the draw column"
+        + ("" if R == 1 else f", mean of {R} replicates")
+        + f"); column {d['column_width_m']:g} m wide; grey: no drawpoint",
+        fontsize=9,
+    )
+    fig.colorbar(im, ax=axes, shrink=0.8, label="HOD (% of the draw column)")
+    return fig
+
+
+def _dilution_entry_map(ax, inputs, summary):
+    de = summary.per_replicate["dilution_entry_pct"]  # (R, D)
+    R = de.shape[0]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: no entry yet
+        v = np.nanmean(de, axis=0)
+    top = max(100.0, float(np.nanmax(v))) if np.isfinite(v).any() else 100.0
+    im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %")
+    d = summary.definition
+    ax.set_title(
+        "dilution entry (% of the draw column drawn when diluent first reports"
+        + ("" if R == 1 else f"; mean of the {R} replicates where it did")
+        + f")\ncolumn {d['column_width_m']:g} m wide; '-': no diluent drawn yet; "
+        "grey: no drawpoint",
+        fontsize=8,
+    )
+    ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of column)")
 
 
 def _stress_figures(inputs, fields, probes, j, k, R, plt, save):

@@ -17,6 +17,7 @@ from .. import flow, io
 from ..io._block_model import MASSFLOW_NUMERIC
 from ._footprints import drawpoint_footprints
 from ._scenario import Scenario, ScenarioError
+from ._sparse import SparseFill, fill_absent, grade_attributes
 
 __all__ = ["CoupledModels", "FlowInputs", "build_inputs"]
 
@@ -42,6 +43,11 @@ class FlowInputs:
         params: the flow parameters.
         coupling: the coupled models (:class:`CoupledModels`) when the scenario
             has a ``[coupling]`` table, else None.
+        sparse: what the absent blocks became and the counts of absent blocks,
+            sub-blocks and missing values (:class:`jaxcave.runner._sparse.
+            SparseFill`); ``sparse.source`` is the block model as read.
+        grade_gaps: grades with missing values in cells that can flow; each is
+            carried with an indicator attribute (``_sparse.known_name``).
     """
 
     scenario: Scenario
@@ -57,6 +63,8 @@ class FlowInputs:
     grade_names: tuple[str, ...]
     params: flow.FlowParams
     coupling: CoupledModels | None = None
+    sparse: SparseFill | None = None
+    grade_gaps: tuple[str, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -150,7 +158,21 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         A :class:`FlowInputs`. Raises :class:`ScenarioError` or
         :class:`jaxcave.io.InputError` (both ``ValueError``) with one-line messages.
     """
-    table = io.read_block_model_csv(scenario.block_model)
+    source = io.read_block_model_csv(
+        scenario.block_model,
+        missing_values=scenario.missing_values,
+        bearing_deg=scenario.bearing_deg,
+    )
+    grades = _grade_names(source, scenario)
+    sparse = fill_absent(
+        source,
+        _column(source, scenario.material_column, scenario, "block_model.material"),
+        above=scenario.absent_above,
+        below=scenario.absent_below,
+        grades=grades,
+        error=lambda f, p, v: ScenarioError(scenario.path, p, field=f, value=v),
+    )
+    table = sparse.table
     mat_col, material, labels = _materials(table, scenario)
 
     diluent_ids = []
@@ -200,34 +222,16 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
             field="block_model.density_kg_m3",
         )
 
-    if scenario.grades is None:
-        grades = tuple(
-            c
-            for c in table.attributes
-            if c not in used
-            and c not in table.codes
-            and c.lower() not in MASSFLOW_NUMERIC
-        )
-    else:
-        grades = []
-        for g in scenario.grades:
-            c = _column(table, g, scenario, "block_model.grades")
-            if c in table.codes:
-                raise ScenarioError(
-                    scenario.path,
-                    "a grade column must hold numbers, this one holds text",
-                    field="block_model.grades",
-                    value=g,
-                )
-            grades.append(c)
-        grades = tuple(grades)
-
     cave = _cave_mask(scenario, table)
+    if sparse.air.any() or sparse.rock.any():
+        cave = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.rock
+    air = sparse.air if sparse.air.any() else None
+    granular = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.air
     records = tuple(io.read_drawpoints_csv(scenario.drawpoints, table))
     names = [r.name for r in records]
     plan = io.read_schedule_csv(scenario.schedule, names)
 
-    attributes = {g: np.asarray(table.attributes[g], float) for g in grades}
+    attributes, gaps = grade_attributes(table, grades, granular)
     coupled = None
     if scenario.coupled is not None:
         import jax.numpy as jnp
@@ -261,6 +265,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
             density,
             d50,
             cave=cave,
+            air=air,
             attributes=attributes,
             cell_size=table.cell_size_m,
             n_materials=len(labels),
@@ -297,4 +302,39 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         grade_names=grades,
         params=params,
         coupling=coupled,
+        sparse=sparse,
+        grade_gaps=gaps,
     )
+
+
+def _grade_names(table: io.BlockModelTable, scenario: Scenario) -> tuple[str, ...]:
+    """The grade columns: ``block_model.grades``, or every numeric column not used
+    otherwise (material, density, d50, MassFlow's mandatory columns)."""
+    used = {
+        _column(table, scenario.material_column, scenario, "block_model.material"),
+        "density_kg_m3",
+    }
+    if scenario.d50_column is not None:
+        used.add(_column(table, scenario.d50_column, scenario, "block_model.d50"))
+    if scenario.grades is None:
+        return tuple(
+            c
+            for c in table.attributes
+            if c not in used
+            and c not in table.codes
+            and c.lower() not in MASSFLOW_NUMERIC
+        )
+    else:
+        grades = []
+        for g in scenario.grades:
+            c = _column(table, g, scenario, "block_model.grades")
+            if c in table.codes:
+                raise ScenarioError(
+                    scenario.path,
+                    "a grade column must hold numbers, this one holds text",
+                    field="block_model.grades",
+                    value=g,
+                )
+            grades.append(c)
+        grades = tuple(grades)
+    return grades

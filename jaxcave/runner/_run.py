@@ -29,7 +29,15 @@ from .. import flow
 from ..io import write_csv, write_netcdf, write_vti
 from ._checkpoint import Checkpoint
 from ._inputs import FlowInputs, build_inputs
-from ._report import ensemble_report_columns, report_columns
+from ._report import (
+    CSV_FLOATS,
+    drawpoint_summary,
+    ensemble_report_columns,
+    field_metadata,
+    grade_fields,
+    input_notes,
+    report_columns,
+)
 from ._scenario import Scenario, ScenarioError, load_scenario
 
 __all__ = [
@@ -53,6 +61,7 @@ FIELD_UNITS = {
     "sigma_v_ratio": "1",
 }
 REPLICATE_REPORT = "drawpoint_report_replicates.csv"
+DRAWPOINT_SUMMARY = "drawpoint_summary.csv"
 SUMMARY = "summary.json"
 
 
@@ -103,6 +112,7 @@ def simulate_scenario(
     workers: int | None = None,
     checkpoint: Checkpoint | None = None,
     resume: bool = False,
+    backend: str | None = None,
 ) -> RunResult:
     """Simulate the scenario's schedule (``jaxcave.flow.simulate`` or, for several
     replicates, ``simulate_ensemble``; with a ``[coupling]`` table
@@ -119,8 +129,11 @@ def simulate_scenario(
             time and save the states after each chunk (:mod:`._checkpoint`).
         resume: continue from ``checkpoint``'s saved states (bit for bit the
             uninterrupted run).
+        backend: the flow kernel (``"jax"``, ``"native"``, ``"auto"``); default
+            the scenario's ``[flow] backend``.
     """
     sc = inputs.scenario
+    backend = sc.backend if backend is None else backend
     R = sc.replicates if replicates is None else int(replicates)
     seed = sc.seed if seed is None else int(seed)
     if R < 1:
@@ -134,24 +147,27 @@ def simulate_scenario(
         raise ValueError("resume: needs a checkpoint")
     if inputs.coupling is not None:
         return _simulate_coupled(
-            inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume
-        )
+            inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume,
+            backend,
+        )  # fmt: skip
     if checkpoint is not None:
-        st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume)
+        st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume, backend)
         jax.block_until_ready(h)
         return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
     if R == 1:
-        st, h = flow.simulate(*args, key=key, progress=progress)
+        st, h = flow.simulate(*args, key=key, progress=progress, backend=backend)
         st, h = jax.tree.map(lambda x: x[None], (st, h))
     else:
         st, h = flow.simulate_ensemble(
-            *args, keys=jax.random.split(key, R), progress=progress
+            *args, keys=jax.random.split(key, R), progress=progress, backend=backend
         )
     jax.block_until_ready(h)
     return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
 
 
-def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
+def _simulate_in_chunks(
+    args, R, key, progress, ckpt: Checkpoint, resume: bool, backend: str = "jax"
+):
     """The flow-only run, ``ckpt.every`` periods at a time, saved after each."""
     bm, dps, sched, params = args
     P = sched.shape[0]
@@ -178,13 +194,15 @@ def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
         if R == 1:
             one = jax.tree.map(lambda x: x[0], states)
             st, h = flow.simulate(
-                bm, dps, part, params, key=key, state=one, progress=progress
-            )
+                bm, dps, part, params, key=key, state=one, progress=progress,
+                backend=backend,
+            )  # fmt: skip
             st, h = jax.tree.map(lambda x: x[None], (st, h))
         else:
             st, h = flow.simulate_ensemble(
-                bm, dps, part, params, keys=keys, states=states, progress=progress
-            )
+                bm, dps, part, params, keys=keys, states=states, progress=progress,
+                backend=backend,
+            )  # fmt: skip
         states = st
         history = jax.tree.map(
             lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)], axis=1),
@@ -247,8 +265,9 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
 
 
 def _simulate_coupled(
-    inputs, args, R, seed, key, progress, t0, workers=None, ckpt=None, resume=False
-) -> RunResult:
+    inputs, args, R, seed, key, progress, t0, workers=None, ckpt=None, resume=False,
+    backend="jax",
+) -> RunResult:  # fmt: skip
     from ..coupled import simulate_coupled_ensemble
 
     c = inputs.coupling
@@ -261,6 +280,7 @@ def _simulate_coupled(
         progress=progress,
         probes=probes,
         workers=workers,
+        backend=backend,
     )
     # replicates run concurrently on the CPU cores (results identical to
     # sequential runs: each depends on its key only)
@@ -463,6 +483,8 @@ def write_outputs(
                 inp, result.history, sc.percentiles, frag=frag
             )
             files.append(write_csv(stage / REPORT, ens))
+        summ = drawpoint_summary(inp, result.states, result.history, sc.percentiles)
+        files.append(write_csv(stage / DRAWPOINT_SUMMARY, summ.columns))
         fields = run_fields(result) if (sc.figures or sc.fields) else None
         if sc.figures:
             from ._figures import write_figures
@@ -474,9 +496,13 @@ def write_outputs(
             }
             bands["percentiles"] = sc.percentiles
             probes = None if result.stress is None else result.stress["probes"]
-            files += write_figures(inp, fields, bands, stage / "figures", probes=probes)
+            files += write_figures(
+                inp, fields, bands, stage / "figures", probes=probes, summary=summ,
+                history=result.history, states=result.states,
+            )  # fmt: skip
         if sc.fields:
             (stage / "fields").mkdir()
+            fields = {**fields, **grade_fields(inp)}  # the grades as read
             files.append(
                 write_netcdf(
                     stage / "fields" / "blocks.nc",
@@ -484,6 +510,7 @@ def write_outputs(
                     origin_m=inp.table.origin_m,
                     cell_size_m=inp.table.cell_size_m,
                     units={k: u for k, u in FIELD_UNITS.items() if k in fields},
+                    variables=field_metadata(inp),
                     attributes={
                         "title": sc.name,
                         "source": f"jaxcave {_versions()['jaxcave']}",
@@ -503,6 +530,7 @@ def write_outputs(
                 notes.append(f"3D fields not written: {e}")
         if sc.coupling is not None:
             notes.append(coupling_note(sc))
+        notes += input_notes(inp)
         timing = dict(timings or {})
         timing["simulate_s"] = result.seconds
         if result.coupled_timings is not None:
@@ -538,6 +566,10 @@ def write_outputs(
             },
             "periods": list(inp.periods),
             "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
+            "backend": sc.backend,
+            "block_model_read": None if inp.sparse is None else inp.sparse.counts,
+            "drawpoint_summary": summ.definition,
+            "csv_floats": CSV_FLOATS,
             "replicates": R,
             "seed": result.seed,
             "key": f"jax.random.key({result.seed})"
@@ -585,6 +617,7 @@ def run(
     workers: int | None = None,
     checkpoint_every: int | None = None,
     resume: bool = False,
+    backend: str | None = None,
 ) -> Path:
     """Load, check, simulate and write a scenario: the ``jaxcave run`` command.
 
@@ -618,6 +651,7 @@ def run(
         workers=workers,
         checkpoint=ckpt,
         resume=resume,
+        backend=backend,
     )
     path = write_outputs(result, out, timings={"read_s": t_read})
     if ckpt is not None:

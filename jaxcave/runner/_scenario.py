@@ -76,6 +76,18 @@ class Scenario:
             share the bell's footprint (split by nearest drawpoint).
         cave_dxf: optional cave-shape DXF (exclusive with ``cave_surface``).
         cave_dxf_layers: the DXF layers to read (None: all).
+        absent_above, absent_below: what the absent blocks of a sparse block
+            model become above / below the highest block of their plan column:
+            ``"air"``, ``"rock"`` or a material label (default air / rock).
+        missing_values: numbers meaning "no value" in block-model attribute
+            columns (default -99, -999; empty cells and NaN always are).
+        bearing_deg: bearing of the block model's y axis (deg clockwise from
+            north; 0: axes along Easting and Northing).
+        backend: the flow kernel: ``"jax"`` (reference), ``"native"`` (compiled
+            CPU kernel) or ``"auto"`` (:func:`jaxcave.flow.simulate`).
+        column_width_m: ``[dilution] column_width_m``: width (m) of the draw
+            column of a one-cell drawpoint for HOD and dilution entry, rounded to
+            an odd number of cells; None: from the drawpoint spacing.
     """
 
     path: Path
@@ -104,6 +116,12 @@ class Scenario:
     drawbells: bool = False
     cave_dxf: Path | None = None
     cave_dxf_layers: tuple[str, ...] | None = None
+    absent_above: str = "air"
+    absent_below: str = "rock"
+    missing_values: tuple[float, ...] = (-99.0, -999.0)
+    bearing_deg: float = 0.0
+    backend: str = "jax"
+    column_width_m: float | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -134,9 +152,13 @@ _SCHEMA: dict[str, frozenset[str]] = {
         }
     ),
     "drawpoints": frozenset({"footprint_m", "drawbells"}),
-    "block_model": frozenset({"material", "d50", "density_kg_m3", "grades"}),
-    "flow": frozenset({"n", "m", "threshold"}),
-    "dilution": frozenset({"diluent"}),
+    "block_model": frozenset(
+        {"material", "d50", "density_kg_m3", "grades"}
+        # sparse models (jaxcave.runner._sparse)
+        | {"absent_above", "absent_below", "missing_values", "bearing_deg"}
+    ),
+    "flow": frozenset({"n", "m", "threshold", "backend"}),
+    "dilution": frozenset({"diluent", "column_width_m"}),
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
     "coupling": frozenset(),  # nested tables: checked by _coupling.parse_coupling
@@ -320,6 +342,12 @@ def load_scenario(path: str | Path) -> Scenario:
             raise r.error(
                 "inputs.cave_dxf_layers", "expected at least one layer name", []
             )
+    sparse = _sparse_keys(r)
+    backend = r.string("flow", "backend", "jax")
+    if backend not in _BACKENDS:
+        raise r.error(
+            "flow.backend", f"expected one of {', '.join(_BACKENDS)}", backend
+        )
     return Scenario(
         path=path,
         name=r.string("scenario", "name", path.stem),
@@ -347,7 +375,40 @@ def load_scenario(path: str | Path) -> Scenario:
         drawbells=r.boolean("drawpoints", "drawbells", False),
         cave_dxf=cave_dxf,
         cave_dxf_layers=layers,
+        backend=backend,
+        column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
+        **sparse,
     )
+
+
+_BACKENDS = ("jax", "native", "auto")  # jaxcave.flow.simulate(backend=)
+
+
+def _sparse_keys(r: _Reader) -> dict:
+    """``[block_model]`` keys of sparse and turned block models."""
+    out = {}
+    for key, default in (("absent_above", "air"), ("absent_below", "rock")):
+        v = r.get("block_model", key, default)
+        if isinstance(v, bool) or not isinstance(v, str | int) or not str(v).strip():
+            raise r.error(
+                f"block_model.{key}",
+                "expected 'air', 'rock' or a material label (text or integer id)",
+                v,
+            )
+        out[key] = str(v).strip()
+    mv = r.get("block_model", "missing_values", [-99, -999])
+    if not isinstance(mv, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+        for v in mv
+    ):
+        raise r.error(
+            "block_model.missing_values",
+            "expected a list of finite numbers (e.g. [-99, -999]; [] for none)",
+            mv,
+        )
+    out["missing_values"] = tuple(float(v) for v in mv)
+    out["bearing_deg"] = r.number("block_model", "bearing_deg", 0.0)
+    return out
 
 
 def bundled_scenario_path(name: str = "demo") -> Path:
