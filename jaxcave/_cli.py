@@ -12,10 +12,13 @@ complete (``jaxcave.runner``).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io as _io
 import json
 import shutil
 import sys
 import time
+import warnings
 from pathlib import Path
 
 EXIT_USAGE = 2  # bad input or unavailable command, as argparse uses
@@ -36,6 +39,18 @@ def _cmd_datasets(args) -> int:
     return 0
 
 
+def _warn_not_converged(what: str, report: str) -> None:
+    """The stated warning line of a fit that stopped before its tolerances."""
+    print(f"jaxcave: warning: {what} did not converge: {report}", file=sys.stderr)
+
+
+def _bar(args, iterable, **kw):
+    """A tqdm bar over a calibration's fits (none with -q)."""
+    from tqdm import tqdm
+
+    return tqdm(iterable, disable=args.quiet or None, file=sys.stderr, **kw)
+
+
 def _cmd_calibrate_stress(args) -> int:
     import jax
 
@@ -43,7 +58,7 @@ def _cmd_calibrate_stress(args) -> int:
     jax.config.update("jax_enable_x64", True)
     from .data import load_stress_static_models
     from .stress import (
-        calibrate_static_models,
+        calibrate_static_model,
         calibration_table,
         write_calibration_csv,
     )
@@ -53,10 +68,20 @@ def _cmd_calibrate_stress(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     kwargs = {} if args.replicates is None else {"n_replicates": args.replicates}
-    results = calibrate_static_models(models, **kwargs)
+    results = []
+    bar = _bar(args, models, desc="stress calibration", unit="set-up")
+    for m in bar:
+        bar.set_postfix_str(f"test {m.test}")
+        r = calibrate_static_model(m, **kwargs)
+        results.append(r)
+        if args.verbose:
+            bar.write(f"test {m.test} ({r.seconds:.1f} s): {r.report}")
     path = out / "stress_static_calibration.csv"
     write_calibration_csv(results, path)
     print(calibration_table(results))
+    for r in results:
+        if not r.converged:
+            _warn_not_converged(f"the fit of test {r.model.test}", r.report)
     print(f"wrote {path}; ran in {time.perf_counter() - start:.1f} s")
     return 0
 
@@ -78,7 +103,7 @@ def _cmd_calibrate_bccm(args) -> int:
     tests = cm.read_bccm_tests_csv(args.data, tau_day=args.tau_day)
     model0 = cm.bccm_preset(args.start, "normalized")
     results = {}
-    for rock, t in tests.items():
+    for rock, t in _bar(args, tests.items(), desc="BCCM calibration", unit="rock"):
         d = t.data
         print(
             f"rock {rock!r}: {len(t.test_names)} tests at "
@@ -89,12 +114,46 @@ def _cmd_calibrate_bccm(args) -> int:
         results[rock] = cm.compare_bccm_models(
             d, model0, steps=(args.steps, args.steps)
         )
+    notes = []
+    for rock, res in results.items():
+        results[rock], note = _clip_f(rock, res)
+        notes += note
     paths = cm.write_bccm_comparison(tests, results, args.out)
     print(_bccm_table(results))
+    for note in notes:
+        print(note)
+    for rock, res in results.items():
+        for name, f in (("normalized", res.normalized),
+                        ("non-normalized", res.non_normalized)):  # fmt: skip
+            if not f.fit.converged:
+                _warn_not_converged(
+                    f"the {name} fit of rock {rock!r}",
+                    f.fit.report() + f" (raise --steps, now {args.steps})",
+                )
     paths.append(_bccm_figure(tests, results, Path(args.out)))
     print(f"wrote {', '.join(str(p) for p in paths)}")
     print(f"ran in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _clip_f(rock, res):
+    """F of Eq. 9 is >= 0 for nested least-squares optima; a negative value means
+    the non-normalized fit ended a hair above the normalized MSE (it starts at a
+    tiny delta > 0, not at the normalized optimum itself): delta adds nothing, so
+    F is reported as 0 (p = 1) with the raw value stated."""
+    import dataclasses
+
+    ft = res.ftest
+    if ft.f_value >= 0:
+        return res, []
+    note = (
+        f"rock {rock!r}: F = {ft.f_value:.3g} < 0 reported as 0 (p = 1): the "
+        "non-normalized MSE ended "
+        f"{res.non_normalized.mse_percent2 - res.normalized.mse_percent2:.3g} %^2 "
+        "above the normalized one, within the fits' tolerance: delta adds nothing"
+    )
+    clipped = dataclasses.replace(ft, f_value=0.0, p_value=1.0)
+    return dataclasses.replace(res, ftest=clipped), [note]
 
 
 def _bccm_table(results) -> str:
@@ -168,12 +227,15 @@ def _cmd_calibrate_travel(args) -> int:
 
     jax.config.update("jax_enable_x64", True)
     from . import comminution as cm
+    from .calibration import ConvergenceWarning
     from .io import write_csv
 
     start = time.perf_counter()
-    model, fit = cm.fit_r50(
-        cm.travel_data(psd_path=args.data, materials_path=args.materials)
-    )
+    data = cm.travel_data(psd_path=args.data, materials_path=args.materials)
+    for _ in _bar(args, range(1), desc="R50 calibration", unit="fit"):
+        with warnings.catch_warnings():  # stated below, as for every calibration
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            model, fit = cm.fit_r50(data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = write_csv(
@@ -190,6 +252,8 @@ def _cmd_calibrate_travel(args) -> int:
         f"beta = {float(model.beta):.4g}"
     )
     print(fit.report())
+    if not fit.converged:
+        _warn_not_converged("the R50 fit", fit.report())
     print(f"wrote {path}; ran in {time.perf_counter() - start:.1f} s")
     return 0
 
@@ -241,11 +305,14 @@ def _run_scenario(scenario, args) -> int:
         workers=args.workers,
         checkpoint_every=args.checkpoint_every,
         resume=args.resume,
+        backend=args.backend,
     )
     notes = json.loads((out / runner.SUMMARY).read_text())["notes"]
     for note in notes:
         if not note.startswith("[coupling]"):  # printed above
             print(f"jaxcave: note: {note}", file=sys.stderr)
+    if args.verbose:  # the planners' table: the per-drawpoint summary
+        print((out / runner.DRAWPOINT_SUMMARY).read_text(), end="")
     print(f"wrote {out}; ran in {time.perf_counter() - start:.1f} s")
     return 0
 
@@ -272,7 +339,7 @@ def _cmd_mine_scale(args) -> int:
         replicates=args.replicates,
         key=args.seed,
         out_dir=args.out,
-        progress=True if args.scale >= 1 else None,
+        progress=False if args.quiet else (True if args.scale >= 1 else None),
         workers=args.workers,
     )
     print(f"wrote {args.out} in {summary['run_time_s']:.0f} s")
@@ -368,6 +435,14 @@ def _add_run_options(p, out_default=None):
         "used). Integer results do not depend on D, floats only in the last bits",
     )
     _add_workers(p)
+    p.add_argument(
+        "--backend",
+        choices=("jax", "native", "auto"),
+        default=None,
+        help="flow kernel: jax (the reference), native (compiled CPU kernel, "
+        "needs a C compiler), auto (native where it builds on a CPU, else jax); "
+        "default: the scenario's [flow] backend, else jax",
+    )
     p.add_argument(
         "--checkpoint-every",
         type=_nonneg_int(1),
@@ -562,14 +637,57 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="results", help="output folder")
     p.set_defaults(func=_cmd_calibrate_travel)
+    _speak_everywhere(parser)
     return parser
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Shows each option's default, unless its help states it already."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if (
+            "default" in text
+            or not action.option_strings
+            or action.default in (None, False, argparse.SUPPRESS)
+        ):
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _speak_everywhere(parser: argparse.ArgumentParser) -> None:
+    """Every command: -q/--quiet and -v/--verbose, defaults shown in --help."""
+    parser.formatter_class = _HelpFormatter
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    for action in subs:
+        for sp in action.choices.values():
+            _speak_everywhere(sp)
+    if subs:
+        return
+    opts = parser._option_string_actions
+    if "-q" not in opts:
+        parser.add_argument(
+            "-q", "--quiet", action="store_true",
+            help="print only warnings and errors (no progress bars)",
+        )  # fmt: skip
+    if "-v" not in opts:
+        parser.add_argument(
+            "-v", "--verbose", action="store_true",
+            help="print more: each fit's report, the drawpoint summary",
+        )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``jaxcave`` script; returns the exit status."""
     args = _parser().parse_args(argv)
+    quiet = getattr(args, "quiet", False)
+    if quiet and hasattr(args, "no_progress"):
+        args.no_progress = True
     try:
-        return args.func(args)
+        # -q: stdout discarded; warnings and errors (stderr) still shown
+        mute = contextlib.redirect_stdout(_io.StringIO())
+        with mute if quiet else contextlib.nullcontext():
+            return args.func(args)
     except _Unavailable as e:
         print(f"jaxcave: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -365,8 +365,8 @@ def test_calibrate_travel_fits_r50(tmp_path, capsys):
 
     model, _ = cm.fit_r50(cm.travel_data())
     # report CSVs hold 15 significant digits (docs/cli.md)
-    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(model.alpha, rel=5e-15)
-    assert float(rows[0]["beta"]) == pytest.approx(model.beta, rel=5e-15)
+    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(float(model.alpha), rel=5e-15)
+    assert float(rows[0]["beta"]) == pytest.approx(float(model.beta), rel=5e-15)
     assert "alpha" in capsys.readouterr().out
 
 
@@ -391,7 +391,7 @@ def test_calibrate_travel_on_a_users_files(tmp_path, capsys):
           for f in dataclasses.fields(full)[1:]),
     )  # fmt: skip
     model, _ = cm.fit_r50(sub)
-    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(model.alpha, rel=5e-15)
+    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(float(model.alpha), rel=5e-15)
     # a material the materials table does not know: one line, exit 2
     bad = tmp_path / "bad.csv"
     bad.write_text(src.read_text().replace("clay,", "shale,"))
@@ -414,3 +414,105 @@ def test_version(capsys):
 def test_datasets_lists_bundled_data(capsys):
     assert _cli.main(["datasets"]) == 0
     assert "stress_static_physical_models" in capsys.readouterr().out
+
+
+def _every_command(parser, path=()):
+    import argparse
+
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield path, parser
+    for a in subs:
+        for name, sp in a.choices.items():
+            yield from _every_command(sp, (*path, name))
+
+
+def test_every_command_has_quiet_verbose_and_shows_defaults():
+    commands = dict(_every_command(_cli._parser()))
+    assert ("calibrate", "stress") in commands and ("run",) in commands
+    for path, p in commands.items():
+        opts = p._option_string_actions
+        assert "-q" in opts and "-v" in opts, path
+        text = p.format_help()
+        for a in p._actions:
+            if a.option_strings and a.default not in (None, False, "==SUPPRESS=="):
+                # each default is stated in the help (ours or the option's own)
+                assert str(a.default) in text, (path, a.dest, a.default)
+    assert "--backend" in commands[("run",)]._option_string_actions
+
+
+def test_quiet_prints_nothing_and_travel_csv_says_converged(tmp_path, capsys):
+    assert _cli.main(["calibrate", "travel", "-q", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr()
+    assert out.out == ""
+    rows = _read(tmp_path / "travel_r50_calibration.csv")
+    assert rows[0]["converged"] in ("0", "1")
+
+
+def test_a_fit_that_does_not_converge_says_so(tmp_path, capsys, monkeypatch):
+    """Every calibration command states a fit that stopped before its tolerances
+    on one warning line, and writes converged = 0 in its CSV."""
+    import equinox as eqx
+
+    from jaxcave import comminution as cm, stress
+    from jaxcave.data import load_stress_static_models
+
+    real = cm.fit_r50
+
+    def stuck_r50(*a, **k):
+        model, fit = real(*a, **k)
+        return model, eqx.tree_at(lambda f: f.converged, fit, False)
+
+    monkeypatch.setattr(cm, "fit_r50", stuck_r50)
+    assert _cli.main(["calibrate", "travel", "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "jaxcave: warning: the R50 fit did not converge" in err
+    assert _read(tmp_path / "travel_r50_calibration.csv")[0]["converged"] == "0"
+
+    model = load_stress_static_models()[3]
+
+    def stuck_stress(m, **k):
+        return stress.StaticCalibration(
+            m, (2, 2, 2), stress.CAStressParams(0.5, m.s_mean, m.s_std), 0.4, 0.05,
+            False, 200, "Fit DID NOT CONVERGE after 200 steps", 0.0,
+        )  # fmt: skip
+
+    monkeypatch.setattr(stress, "calibrate_static_model", stuck_stress)
+    monkeypatch.setattr(
+        "jaxcave.data.load_stress_static_models", lambda path=None: [model]
+    )
+    assert _cli.main(["calibrate", "stress", "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: the fit of test {model.test} did not converge" in err
+    row = _read(tmp_path / "stress_static_calibration.csv")[0]
+    assert row["converged"] == "0" and row["lm_steps"] == "200"
+
+
+def test_negative_f_statistic_is_reported_as_zero_with_the_reason():
+    from types import SimpleNamespace
+
+    from jaxcave.comminution._fit import FTest
+    from jaxcave.comminution._lab_tests import BCCMComparison
+
+    fit0 = SimpleNamespace(mse_percent2=1.0)
+    fit1 = SimpleNamespace(mse_percent2=1.0 + 1e-9)
+    res = BCCMComparison(fit0, fit1, FTest(-9e-6, 4.1, 1.0 + 1e-9, 1, 40), 0.0, 0.0)
+    clipped, notes = _cli._clip_f("A", res)
+    assert clipped.ftest.f_value == 0.0 and clipped.ftest.p_value == 1.0
+    assert len(notes) == 1 and "F = -9e-06 < 0 reported as 0" in notes[0]
+    same, none = _cli._clip_f("A", clipped)
+    assert same is clipped and none == []
+
+
+@pytest.mark.slow
+def test_calibrate_stress_one_set_up(tmp_path, capsys):
+    from jaxcave import data
+
+    lines = data.dataset_path("stress_static_physical_models").read_text().splitlines()
+    head = next(x for x in lines if x.startswith("test,"))
+    one = tmp_path / "one.csv"
+    one.write_text(head + "\n" + next(x for x in lines if x.startswith("4,")) + "\n")
+    argv = ["calibrate", "stress", "--data", str(one), "--replicates", "2"]
+    assert _cli.main([*argv, "--out", str(tmp_path)]) == 0
+    row = _read(tmp_path / "stress_static_calibration.csv")[0]
+    assert row["converged"] == "1"

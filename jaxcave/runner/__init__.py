@@ -22,10 +22,13 @@ from ._inputs import (
     build_inputs as build_inputs,
 )
 from ._report import (
+    DrawpointSummary as DrawpointSummary,
+    drawpoint_summary as drawpoint_summary,
     ensemble_report_columns as ensemble_report_columns,
     report_columns as report_columns,
 )
 from ._run import (
+    DRAWPOINT_SUMMARY as DRAWPOINT_SUMMARY,
     REPLICATE_REPORT as REPLICATE_REPORT,
     REPORT as REPORT,
     SUMMARY as SUMMARY,
@@ -52,8 +55,11 @@ __all__ = [
     "CoupledModels",
     "FlowInputs",
     "build_inputs",
+    "DrawpointSummary",
+    "drawpoint_summary",
     "ensemble_report_columns",
     "report_columns",
+    "DRAWPOINT_SUMMARY",
     "REPLICATE_REPORT",
     "REPORT",
     "SUMMARY",

@@ -104,6 +104,10 @@ class StaticCalibration:
             "E_thesis_percent": m.E_percent_calibrated,
             "s_mean_fit": float(self.params.mu_s),
             "s_std_fit": float(self.params.sigma_s),
+            # 1: the Levenberg-Marquardt tolerances were met; 0: it stopped at
+            # max_steps (the CLI prints a warning line for each such fit)
+            "converged": int(bool(self.converged)),
+            "lm_steps": int(self.n_steps),
         }
 
 
@@ -216,6 +220,8 @@ CSV_COLUMNS = (
     "E_thesis_percent",
     "s_mean_fit",
     "s_std_fit",
+    "converged",
+    "lm_steps",
 )
 
 
@@ -253,4 +259,4 @@ def write_calibration_csv(results: list[StaticCalibration], path) -> None:
 def _fmt(v) -> str:
     if isinstance(v, int | np.integer):
         return str(int(v))
-    return f"{float(v):.6g}"
+    return f"{float(v):.15g}"  # the report CSVs' precision (jaxcave.io.write_csv)
