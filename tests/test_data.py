@@ -97,3 +97,34 @@ def test_reversed_range_and_unknown_dataset(tmp_path):
         data.load("nope")
     with pytest.raises(data.DataFormatError, match="cannot read"):
         data.load_bccm_ftest(tmp_path / "absent.csv")
+
+
+def test_every_third_party_import_is_a_declared_dependency():
+    """Each package the library imports is in pyproject.toml's dependencies
+    (jaxtyping was imported in many modules but not declared)."""
+    import ast
+    import sys
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    deps = tomllib.loads((root / "pyproject.toml").read_text())["project"]
+    declared = {
+        d.split(">")[0].split("=")[0].split("[")[0].strip().lower().replace("-", "_")
+        for d in deps["dependencies"]
+    }
+    # optional extras: imported lazily, inside try/except ImportError
+    optional = {"pyevtk", "ezdxf"}
+    imported = set()
+    for path in (root / "jaxcave").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported.add(node.module.split(".")[0])
+    third = {
+        m
+        for m in imported
+        if m not in sys.stdlib_module_names and m != "jaxcave" and m not in optional
+    }
+    assert third <= declared, sorted(third - declared)

@@ -149,6 +149,23 @@ def write_figures(
         states: the final states (batched): adds the grade-tonnage curves and
             tells solid rock, air and empty cells apart after the draw.
     """
+    import warnings
+
+    with warnings.catch_warnings():
+        # a drawpoint that drew nothing has NaN dilution and grades (gaps in the
+        # curves, '-' on the maps): expected, not worth a warning
+        warnings.filterwarnings(
+            "ignore", "All-NaN slice|Mean of empty slice", RuntimeWarning
+        )
+        return _write_figures(
+            inputs, fields, bands, out, probes=probes, summary=summary,
+            history=history, states=states,
+        )  # fmt: skip
+
+
+def _write_figures(
+    inputs, fields, bands, out, *, probes, summary, history, states
+) -> list:
     import matplotlib
 
     matplotlib.use("Agg")
