@@ -12,8 +12,13 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path):
+def test_notebook_runs(path, tmp_path, monkeypatch):
+    # the notebooks show their figures inline; headless here (the kernel inherits
+    # the environment), so no notebook needs to force a backend itself
+    monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
+    text = "".join(c.source for c in nb.cells if c.cell_type == "code")
+    assert 'matplotlib.use("Agg")' not in text, f"{path.name} forces a backend"
     assert not any(
         cell.get("outputs") for cell in nb.cells if cell.cell_type == "code"
     ), f"{path.name} is committed with outputs; clear them"
@@ -24,3 +29,16 @@ def test_notebook_runs(path, tmp_path):
         resources={"metadata": {"path": str(ROOT)}},
     )
     client.execute()
+
+
+CALIBRATIONS = ("calibrate_bccm", "calibrate_stress", "travel_distance")
+
+
+@pytest.mark.parametrize("name", CALIBRATIONS)
+def test_calibration_notebooks_walk_a_gradient_step(name):
+    """Each calibration notebook calls jax.grad (or equinox.filter_grad) itself,
+    checks it against a finite difference and takes one step by hand."""
+    nb = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
+    text = "".join(c.source for c in nb.cells if c.cell_type == "code")
+    assert "jax.grad(" in text or "filter_grad(" in text
+    assert "central difference" in text and "downhill(" in text

@@ -146,7 +146,7 @@ def test_coupled_stress_fields_equal_an_independent_ca_stress(coupled):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000, name
     # the probe series: row 0 is the pre-draw reading (ratio 1), then every 3rd
     ps = res.stress["probes"]
-    assert ps["names"] == ["drawpoints", "pillars"]
+    assert ps["names"] == ["drawpoints", "other_caved"]
     np.testing.assert_array_equal(ps["period"], [0, 3, 6])
     np.testing.assert_allclose(ps["ratio"][0], 1.0, rtol=1e-12)
 

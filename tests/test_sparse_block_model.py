@@ -312,3 +312,46 @@ def test_scenario_rule_errors(tmp_path, key, value, problem):
     with pytest.raises(ValueError, match=problem) as e:
         runner.build_inputs(runner.load_scenario(d / "sparse.toml"))
     assert f"block_model.{key}" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_turned_export_runs_like_the_unturned_one(sparse_run, tmp_path):
+    """The sparse fixture with every coordinate turned to a bearing of 30 deg (the
+    model's axes no longer Easting/Northing) gives the same report with the same key:
+    the model is the same in its own frame."""
+    import shutil
+
+    b = np.deg2rad(30.0)
+
+    def world(u, v):  # inverse of BlockModelTable.to_model_frame
+        return u * np.cos(b) + v * np.sin(b), -u * np.sin(b) + v * np.cos(b)
+
+    d = tmp_path / "sc"
+    shutil.copytree(SPARSE, d)
+    for name in ("sparse_blocks.csv", "sparse_drawpoints.csv"):
+        with open(SPARSE / name, newline="") as f:
+            rows = list(csv.reader(f))
+        c = 1 if name == "sparse_drawpoints.csv" else 0  # the Easting column
+        for r in rows[1:]:
+            e, n = world(float(r[c]), float(r[c + 1]))
+            r[c], r[c + 1] = repr(float(e)), repr(float(n))
+        with open(d / name, "w", newline="") as f:
+            csv.writer(f).writerows(rows)
+    toml = (d / "sparse.toml").read_text()
+    (d / "sparse.toml").write_text(
+        toml.replace('material = "Rock"', 'material = "Rock"\nbearing_deg = 30.0')
+    )
+    out = tmp_path / "out"
+    assert _cli.main(["run", str(d / "sparse.toml"), "--out", str(out), "-q"]) == 0
+    with open(sparse_run / "drawpoint_report.csv", newline="") as f:
+        ref = list(csv.DictReader(f))
+    with open(out / "drawpoint_report.csv", newline="") as f:
+        got = list(csv.DictReader(f))
+    assert len(got) == len(ref)
+    for a, r in zip(got, ref, strict=True):
+        for k, v in r.items():
+            if v == "" or k in ("period", "drawpoint"):
+                assert a[k] == v, k
+            else:
+                assert float(a[k]) == pytest.approx(float(v), rel=1e-9, abs=1e-9), k
+    s = json.loads((out / "summary.json").read_text())
+    assert any("bearing 30 deg" in n for n in s["notes"])

@@ -41,19 +41,32 @@ def _extent(inputs: FlowInputs, a: int, b: int):
 
 
 _NAMES = ("Easting (m)", "Northing (m)", "Elevation (m)")
+_TURNED = ("model x (m)", "model y (m)", "Elevation (m)")
+
+
+def _names(inputs) -> tuple[str, str, str]:
+    """Axis labels: Easting/Northing, or the model frame of a turned model."""
+    return _TURNED if inputs.table.bearing_deg else _NAMES
+
+
+def _plan_xy(inputs, r) -> tuple[float, float]:
+    """A drawpoint's plan position in the figures' frame (the model's)."""
+    x, y = inputs.table.to_model_frame(r.easting_m, r.northing_m)
+    return float(x), float(y)
 
 
 def _show(ax, inputs, field, j, k, view, **kw):
     if view == "section":
-        img, ext, yl = field[:, j, :].T, _extent(inputs, 0, 2), _NAMES[2]
+        img, ext, yl = field[:, j, :].T, _extent(inputs, 0, 2), _names(inputs)[2]
         y = inputs.table.origin_m[1] + j * inputs.table.cell_size_m
-        ax.set_title(f"{kw.pop('title')}\nsection at Northing {y:g} m", fontsize=9)
+        along = "model y" if inputs.table.bearing_deg else "Northing"
+        ax.set_title(f"{kw.pop('title')}\nsection at {along} {y:g} m", fontsize=9)
     else:
-        img, ext, yl = field[:, :, k].T, _extent(inputs, 0, 1), _NAMES[1]
+        img, ext, yl = field[:, :, k].T, _extent(inputs, 0, 1), _names(inputs)[1]
         z = inputs.table.origin_m[2] + k * inputs.table.cell_size_m
         ax.set_title(f"{kw.pop('title')}\nplan at Elevation {z:g} m", fontsize=9)
     im = ax.imshow(img, origin="lower", extent=ext, interpolation="nearest", **kw)
-    ax.set_xlabel(_NAMES[0])
+    ax.set_xlabel(_names(inputs)[0])
     ax.set_ylabel(yl)
     ax.xaxis.set_major_locator(MaxNLocator(5))
     return im
@@ -194,9 +207,10 @@ def _write_figures(
     )  # fmt: skip
     _footprint_outlines(ax, inputs)
     for r in inputs.records:
-        ax.plot(r.easting_m, r.northing_m, "k^", ms=8)
-        ax.annotate(r.name, (r.easting_m, r.northing_m), xytext=(4, 4),
-                    textcoords="offset points", fontsize=8)  # fmt: skip
+        xy = _plan_xy(inputs, r)
+        ax.plot(*xy, "k^", ms=8)
+        ax.annotate(r.name, xy, xytext=(4, 4), textcoords="offset points",
+                    fontsize=8)  # fmt: skip
     save(fig, "drawpoint_layout.png")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
@@ -400,12 +414,13 @@ def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt):
         cmap=cmap, vmin=vmin, vmax=vmax,
     )  # fmt: skip
     for r, v in zip(inputs.records, values, strict=True):
-        ax.plot(r.easting_m, r.northing_m, "k^", ms=5)
+        xy = _plan_xy(inputs, r)
+        ax.plot(*xy, "k^", ms=5)
         txt = "-" if not np.isfinite(v) else fmt.format(v)
-        ax.annotate(f"{r.name}\n{txt}", (r.easting_m, r.northing_m), xytext=(3, 3),
+        ax.annotate(f"{r.name}\n{txt}", xy, xytext=(3, 3),
                     textcoords="offset points", fontsize=6)  # fmt: skip
-    ax.set_xlabel(_NAMES[0])
-    ax.set_ylabel(_NAMES[1])
+    ax.set_xlabel(_names(inputs)[0])
+    ax.set_ylabel(_names(inputs)[1])
     ax.xaxis.set_major_locator(MaxNLocator(5))
     del t
     return im

@@ -173,6 +173,8 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         error=lambda f, p, v: ScenarioError(scenario.path, p, field=f, value=v),
     )
     table = sparse.table
+    if table.bearing_deg != 0.0:
+        _check_turned(scenario)
     mat_col, material, labels = _materials(table, scenario)
 
     diluent_ids = []
@@ -305,6 +307,25 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         sparse=sparse,
         grade_gaps=gaps,
     )
+
+
+def _check_turned(scenario: Scenario) -> None:
+    """A turned block model works with drawpoints and cave surfaces given in world
+    coordinates; the DXF and footprint paths still assume unturned axes."""
+    for field, on in (
+        ("inputs.cave_dxf", scenario.cave_dxf is not None),
+        ("drawpoints.footprint_m", scenario.footprint_m is not None),
+        ("drawpoints.drawbells", scenario.drawbells),
+    ):
+        if on:
+            raise ScenarioError(
+                scenario.path,
+                f"not supported with a turned block model (block_model.bearing_deg "
+                f"= {scenario.bearing_deg:g}): it reads world coordinates on "
+                "Easting/Northing axes; use a cave-surface CSV and one-cell "
+                "drawpoints, or a model on Easting/Northing axes",
+                field=field,
+            )
 
 
 def _grade_names(table: io.BlockModelTable, scenario: Scenario) -> tuple[str, ...]:

@@ -320,7 +320,8 @@ def _simulate_coupled(
 def extraction_probes(inputs: FlowInputs) -> tuple:
     """Load-cell probes on the extraction level (the lowest drawpoint level): the
     drawpoint cells (``drawpoints``) and the other caved cells of that level
-    (``pillars``, absent when there are none)."""
+    (``other_caved``, absent when there are none; in a mine these cells are
+    the pillars' places, in the model they are broken rock)."""
     from ..coupled import LoadCellProbe
 
     k0 = min(c[2] for fp in inputs.drawpoints.cells for c in fp)
@@ -329,7 +330,7 @@ def extraction_probes(inputs: FlowInputs) -> tuple:
     pil = [(int(i), int(j)) for i, j in np.argwhere(gran) if (i, j) not in set(dp)]
     probes = [LoadCellProbe("drawpoints", dp, level=k0)]
     if pil:
-        probes.append(LoadCellProbe("pillars", pil, level=k0))
+        probes.append(LoadCellProbe("other_caved", pil, level=k0))
     return tuple(probes)
 
 

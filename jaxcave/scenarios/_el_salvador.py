@@ -295,7 +295,9 @@ def _probes(sc: MineScenario):
     )
     out = [LoadCellProbe("drawpoints", dp)]
     if pil:
-        out.append(LoadCellProbe("pillars", pil))
+        # caved cells midway between drawpoints (where a mine has pillars; in
+        # the model they are broken rock like the rest of the level)
+        out.append(LoadCellProbe("between_drawpoints", pil))
     ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     out.append(LoadCellProbe("level", list(zip(ii.ravel(), jj.ravel(), strict=True))))
     return out
@@ -408,8 +410,9 @@ def _run_mine_scale(
     )
     cum_t, cum_d = np.cumsum(ton, 1), np.cumsum(dil_t, 1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        cum_dil = np.where(cum_t > 0, cum_d / cum_t, np.nan)
-        per_dil = np.where(ton > 0, dil_t / ton, np.nan)
+        # dilution in % (0-100), as in every jaxcave report
+        cum_dil = np.where(cum_t > 0, 100.0 * cum_d / cum_t, np.nan)
+        per_dil = np.where(ton > 0, 100.0 * dil_t / ton, np.nan)
     rep = {
         k: np.stack([np.asarray(r.frag_report[k]) for r in runs])
         for k in ("d10_m", "d50_m", "d80_m", "d50_cell_m", "tonnes")
@@ -430,21 +433,22 @@ def _run_mine_scale(
     bands = flow.ensemble_bands(cum_dil, (10, 50, 90), axis=0)  # (P, D)
     ct_mean = cum_t.mean(0)
     RPD = [(r, p, d) for r in range(replicates) for p in range(P) for d in range(D)]
-    dil_cols = "replicate period drawpoint tonnes shale_tonnes cum_tonnes dilution "
-    dil_cols += "cum_dilution d10_m d50_m d80_m d50_cell_m"
+    dil_cols = "replicate period drawpoint tonnes shale_tonnes cum_tonnes "
+    dil_cols += "dilution_pct cum_dilution_pct d10_m d50_m d80_m d50_cell_m"
     per_cell = (ton, dil_t, cum_t, per_dil, cum_dil) + tuple(
         rep[k] for k in ("d10_m", "d50_m", "d80_m", "d50_cell_m")
     )
     tables = {
         "dilution": (
             dil_cols.split(),
-            [[r, p, names[d]] + [a[r, p, d] for a in per_cell] for r, p, d in RPD],
+            # periods numbered from 1, as the runner's schedules
+            [[r, p + 1, names[d]] + [a[r, p, d] for a in per_cell] for r, p, d in RPD],
         ),
         "dilution_bands": (
-            "period drawpoint cum_tonnes_mean cum_dilution_mean cum_dilution_p10 "
-            "cum_dilution_p50 cum_dilution_p90".split(),
+            "period drawpoint cum_tonnes_mean cum_dilution_pct_mean "
+            "cum_dilution_pct_p10 cum_dilution_pct_p50 cum_dilution_pct_p90".split(),
             [
-                [p, names[d], ct_mean[p, d]]
+                [p + 1, names[d], ct_mean[p, d]]
                 + [bands[k][p, d] for k in ("mean", "p10", "p50", "p90")]
                 for p in range(P)
                 for d in range(D)
@@ -510,7 +514,7 @@ def _run_mine_scale(
         dilution_entry_pct_flow_only=(
             float(np.nanmean(de_plain)) if de_plain is not None else float("nan")
         ),
-        final_cum_dilution_mean=float(np.nanmean(cum_dil[:, -1])),
+        final_cum_dilution_pct_mean=float(np.nanmean(cum_dil[:, -1])),
         d50_bccm_first_m=float(np.nanmean(rep["d50_m"][:, : max(1, P // 4)])),
         d50_bccm_last_m=float(np.nanmean(rep["d50_m"][:, -max(1, P // 4) :])),
         d50_cell_first_m=float(np.nanmean(rep["d50_cell_m"][:, : max(1, P // 4)])),
@@ -545,7 +549,7 @@ def _print_summary(s, names, de, de_plain, cum_dil, rep):
     )
     print(
         f"{'drawpoint':>10} {'DE % p10-p50-p90':>20} {'DE % flow only':>14} "
-        f"{'final cum dil':>13} {'d50 BCCM end m':>14}"
+        f"{'final dil %':>13} {'d50 BCCM end m':>14}"
     )
     show = list(range(len(names)))[:: max(1, len(names) // 8)]
     for d in show:
@@ -561,7 +565,7 @@ def _print_summary(s, names, de, de_plain, cum_dil, rep):
         )
         print(
             f"{names[d]:>10} {q[0]:6.1f}-{q[1]:5.1f}-{q[2]:5.1f} {fo:14.1f} "
-            f"{np.nanmean(cum_dil[:, -1, d]):13.3f} "
+            f"{np.nanmean(cum_dil[:, -1, d]):13.1f} "
             f"{np.nanmean(rep['d50_m'][:, -1, d]):14.3f}"
         )
     print(
@@ -617,7 +621,7 @@ def _figures(
         a.fill_between(x, b[0], b[2], alpha=0.12, color="C0")
         a.plot(x, b[1], color="C0", lw=0.7)
     a.set_xlabel("tonnes drawn per drawpoint (kt)")
-    a.set_ylabel("cumulative dilution (shale fraction)")
+    a.set_ylabel("cumulative dilution (% shale)")
     a.set_title("dilution curves per drawpoint (median, p10-p90)")
     a = ax[0, 1]
     bins = np.linspace(
@@ -638,9 +642,9 @@ def _figures(
         v = rep[k].reshape(-1, P, D).transpose(1, 0, 2).reshape(P, -1)
         with np.errstate(all="ignore"):
             q = np.nanpercentile(v, [10, 50, 90], axis=1)
-        a.fill_between(np.arange(P), q[0], q[2], alpha=0.2, color=c)
-        a.plot(np.arange(P), q[1], color=c, label=lab)
-    a.set_xlabel("period")
+        a.fill_between(np.arange(1, P + 1), q[0], q[2], alpha=0.2, color=c)
+        a.plot(np.arange(1, P + 1), q[1], color=c, label=lab)
+    a.set_xlabel("period (from 1)")
     a.set_ylabel("d50 at drawpoints (m)")
     a.legend()
     a = ax[1, 1]
@@ -649,7 +653,7 @@ def _figures(
         a.fill_between(periods_read, b[0], b[2], alpha=0.2)
         a.plot(periods_read, b[1], label=nm)
     a.axhline(1.0, color="k", lw=0.5)
-    a.set_xlabel("period")
+    a.set_xlabel("periods completed (0: before the draw)")
     a.set_ylabel("sigma_v / sigma_v0, extraction level")
     a.legend()
     fig.suptitle(
@@ -659,12 +663,23 @@ def _figures(
     paths["figure"] = out / "mine_scale.png"
     fig.savefig(paths["figure"], dpi=110)
     plt.close(fig)
-    fig, a = plt.subplots(figsize=(5, 6))
-    im = a.imshow(floor_map.T, origin="lower", cmap="viridis")
-    for ((i, j, _),) in sc.drawpoints.cells:
-        a.plot(i, j, "w.", ms=3)
-    fig.colorbar(im, ax=a, label="sigma_v on the extraction level, MPa")
-    a.set_title("floor stress at the end (replicate 0)")
+    fig, a = plt.subplots(figsize=(5.5, 6.5))
+    h = sc.block_model.cell_size
+    nx, ny = floor_map.shape
+    im = a.imshow(
+        floor_map.T, origin="lower", cmap="viridis", extent=[0, nx * h, 0, ny * h]
+    )
+    xy = np.array(
+        [((i + 0.5) * h, (j + 0.5) * h) for ((i, j, _),) in sc.drawpoints.cells]
+    )
+    a.plot(xy[:, 0], xy[:, 1], "w^", ms=3, ls="", label="drawpoints")
+    a.set_xlabel("x along the layout (m, from the model corner)")
+    a.set_ylabel("y along the layout (m, from the model corner)")
+    a.legend(fontsize=7, loc="upper right")
+    fig.colorbar(im, ax=a, label="vertical stress on the extraction level (MPa)")
+    a.set_title("vertical stress on the extraction level after the draw\n"
+                "(replicate 0; the level is caved: no pillars in the model)",
+                fontsize=9)  # fmt: skip
     paths["stress_map"] = out / "extraction_level_stress.png"
     fig.savefig(paths["stress_map"], dpi=110)
     plt.close(fig)
