@@ -92,3 +92,61 @@ def test_default_column_width_from_the_drawpoint_spacing():
     # bundled drawpoints: nearest neighbours 6, 4, 6, 4 m apart -> median 5 m,
     # 2.5 cells of 2 m -> half-width 1 cell (a 6 m column)
     assert hw == 1 and "5 m" in how
+
+
+def test_backend_from_the_scenario_and_the_command_line(tmp_path, monkeypatch):
+    """[flow] backend is read and checked; --backend overrides it; the kernel the
+    run used is the one asked for (recorded in summary.json, and passed to
+    jaxcave.flow.simulate)."""
+    from jaxcave import _cli
+
+    d = tmp_path / "sc"
+    shutil.copytree(SPARSE, d)
+    toml = (d / "sparse.toml").read_text()
+    (d / "sparse.toml").write_text(
+        toml.replace("n = 4.0", 'n = 4.0\nbackend = "bogus"')
+    )
+    with pytest.raises(ValueError, match=r"'flow.backend'.*expected one of jax"):
+        runner.load_scenario(d / "sparse.toml")
+    (d / "sparse.toml").write_text(toml.replace("n = 4.0", 'n = 4.0\nbackend = "auto"'))
+    assert runner.load_scenario(d / "sparse.toml").backend == "auto"
+
+    seen = []
+    real = flow.simulate
+
+    def spy(*a, backend="jax", **k):
+        seen.append(backend)
+        return real(*a, backend=backend, **k)
+
+    monkeypatch.setattr(flow, "simulate", spy)
+    args = ["run", str(d / "sparse.toml"), "-q", "--out"]
+    assert _cli.main([*args, str(tmp_path / "a")]) == 0
+    assert _cli.main([*args, str(tmp_path / "b"), "--backend", "jax"]) == 0
+    assert seen == ["auto", "jax"]
+    s = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert s["backend"] == "jax"
+
+
+def test_mine_scale_follows_the_units_contract(tmp_path):
+    """mine-scale: dilution in %, periods numbered from 1, stress readings by the
+    periods completed (0 before the draw), floats to 15 significant digits, and no
+    probe called 'pillars' (the model's extraction level is caved)."""
+    from jaxcave.scenarios import run_mine_scale
+
+    run_mine_scale(
+        scale=0.12, replicates=1, periods=3, out_dir=tmp_path, compare_uncoupled=False,
+        verbose=False,
+    )  # fmt: skip
+    dil = _read(tmp_path / "dilution.csv")
+    assert {"dilution_pct", "cum_dilution_pct"} <= set(dil[0])
+    assert sorted({int(r["period"]) for r in dil}) == [1, 2, 3]
+    pct = [float(r["cum_dilution_pct"]) for r in dil if r["cum_dilution_pct"]]
+    assert pct and all(0.0 <= v <= 100.0 for v in pct)
+    for r in dil:
+        for k, v in r.items():
+            if v and k not in ("drawpoint",):
+                mantissa = v.lstrip("-").split("e")[0].replace(".", "").lstrip("0")
+                assert len(mantissa) <= 15, (k, v)
+    stress = _read(tmp_path / "extraction_level_stress.csv")
+    assert {r["probe"] for r in stress} == {"drawpoints", "between_drawpoints", "level"}
+    assert min(int(r["period"]) for r in stress) == 0

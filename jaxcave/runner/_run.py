@@ -90,6 +90,7 @@ class RunResult:
             period), (nx, ny, nz) with NaN where there is no parcel; and the
             extraction-level probes ``probes`` (``names``, ``period``,
             ``mass_drawn_t``, ``ratio`` (T, n)); else None.
+        backend: the flow kernel that ran (``"jax"``, ``"native"``, ``"auto"``).
     """
 
     inputs: FlowInputs
@@ -101,6 +102,7 @@ class RunResult:
     frag_report: dict | None = None
     coupled_timings: dict | None = None
     stress: dict | None = None
+    backend: str = "jax"
 
 
 def simulate_scenario(
@@ -146,14 +148,17 @@ def simulate_scenario(
     if resume and checkpoint is None:
         raise ValueError("resume: needs a checkpoint")
     if inputs.coupling is not None:
-        return _simulate_coupled(
+        res = _simulate_coupled(
             inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume,
             backend,
         )  # fmt: skip
+        return dataclasses.replace(res, backend=backend)
     if checkpoint is not None:
         st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume, backend)
         jax.block_until_ready(h)
-        return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
+        return RunResult(
+            inputs, R, seed, st, h, time.perf_counter() - t0, backend=backend
+        )
     if R == 1:
         st, h = flow.simulate(*args, key=key, progress=progress, backend=backend)
         st, h = jax.tree.map(lambda x: x[None], (st, h))
@@ -162,7 +167,7 @@ def simulate_scenario(
             *args, keys=jax.random.split(key, R), progress=progress, backend=backend
         )
     jax.block_until_ready(h)
-    return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
+    return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0, backend=backend)
 
 
 def _simulate_in_chunks(
@@ -567,7 +572,7 @@ def write_outputs(
             },
             "periods": list(inp.periods),
             "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
-            "backend": sc.backend,
+            "backend": result.backend,
             "block_model_read": None if inp.sparse is None else inp.sparse.counts,
             "drawpoint_summary": summ.definition,
             "csv_floats": CSV_FLOATS,

@@ -480,7 +480,8 @@ def _run_mine_scale(
         with open(paths[name], "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(header)
-            w.writerows(rows)
+            # floats to 15 significant digits, NaN empty: every CSV's precision
+            w.writerows([[_cell(v) for v in row] for row in rows])
     # final floor-stress map of replicate 0 (one extra stress evaluation)
     from ..coupled import stress_key_for
 
@@ -591,6 +592,12 @@ def _print_summary(s, names, de, de_plain, cum_dil, rep):
         f"fragmentation {t['fragmentation']:.1f} s (summed over replicates, which "
         f"run concurrently); ran {s['run_time_s']:.1f} s"
     )
+
+
+def _cell(v) -> str:
+    from ..io._writers import _cell as cell
+
+    return cell(v)
 
 
 def _figures(
