@@ -365,7 +365,9 @@ def test_calibrate_travel_fits_r50(tmp_path, capsys):
 
     model, _ = cm.fit_r50(cm.travel_data())
     # report CSVs hold 15 significant digits (docs/cli.md)
-    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(float(model.alpha), rel=5e-15)
+    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(
+        float(model.alpha), rel=5e-15
+    )
     assert float(rows[0]["beta"]) == pytest.approx(float(model.beta), rel=5e-15)
     assert "alpha" in capsys.readouterr().out
 
@@ -391,7 +393,9 @@ def test_calibrate_travel_on_a_users_files(tmp_path, capsys):
           for f in dataclasses.fields(full)[1:]),
     )  # fmt: skip
     model, _ = cm.fit_r50(sub)
-    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(float(model.alpha), rel=5e-15)
+    assert float(rows[0]["alpha_mm_per_m"]) == pytest.approx(
+        float(model.alpha), rel=5e-15
+    )
     # a material the materials table does not know: one line, exit 2
     bad = tmp_path / "bad.csv"
     bad.write_text(src.read_text().replace("clay,", "shale,"))

@@ -257,3 +257,15 @@ def test_fast_path_equals_reference(tmp_path, variant):
     cu = np.empty(shape)
     cu[tuple(idx.T)] = [float(c) for c in columns[5]]
     np.testing.assert_array_equal(fast.attributes["Cu"], cu)
+
+
+def test_sparse_by_default_full_on_request():
+    """A block absent from the box is kept absent (sparse exports); full=True
+    refuses it (the corpus above)."""
+    bm = read_block_model_csv(DATA / "bm_missing_block.csv")
+    assert bm.shape == (3, 2, 2) and bm.n_absent == 1
+    assert not bm.present[1, 0, 1] and int(bm.present.sum()) == 11
+    assert np.isnan(bm.attributes["CU_PCT"][1, 0, 1])
+    assert bm.attributes["Rock"][1, 0, 1] == -1
+    full = read_block_model_csv(DATA / "bm_massflow_good.csv")
+    assert full.present is None and full.n_absent == 0

@@ -4,8 +4,9 @@ Block model, drawpoints, draw schedule (long form or MassFlow's wide form) and c
 surface CSVs become frozen records of NumPy arrays, and a cave shape also comes from
 the faces of a DXF (:func:`read_cave_dxf`, ezdxf); every malformed input raises
 :class:`InputError` naming the file (and line, column and value where they apply).
-Formats: ``docs/formats.md``. Writers for run outputs: :func:`write_csv` (exact
-floats), :func:`write_vti` / :func:`read_vti` (VTK ImageData for ParaView) and
+Formats: ``docs/formats.md``. Writers for run outputs: :func:`write_csv` (floats to
+15 significant digits), :func:`write_vti` / :func:`read_vti` (VTK ImageData for
+ParaView) and
 :func:`write_netcdf` / :func:`read_netcdf` (netCDF for xarray; ``docs/cli.md``).
 """
 

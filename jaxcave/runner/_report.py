@@ -1,4 +1,12 @@
-"""The drawpoint report: one row per period and drawpoint.
+"""The run's reports: per period and drawpoint, and per drawpoint over the run.
+
+:func:`drawpoint_summary` (``drawpoint_summary.csv``): tonnes, height of draw,
+dilution, dilution entry (with the draw column it is a percentage of) and grades per
+drawpoint; :func:`field_metadata` and :func:`grade_fields`: what the 3D field files
+say about each field; :func:`input_notes`: how the inputs were read. This stage
+depends on the inputs (:mod:`._inputs`, :mod:`._sparse`) and the flow's outputs only.
+
+The drawpoint report: one row per period and drawpoint.
 
 Columns (single run): ``period, drawpoint, days, scheduled_t, tonnes, t_<material>``
 for every material, ``dilution_pct`` (diluent share of the period's tonnes),
