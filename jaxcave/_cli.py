@@ -357,6 +357,10 @@ def _cmd_check(args) -> int:
         f"{inputs.table.cell_size_m:g} m, materials {list(inputs.material_labels)}, "
         f"{D} drawpoints, {P} periods, {inputs.schedule.sum():.6g} t scheduled"
     )
+    from .runner._report import input_notes
+
+    for note in input_notes(inputs):  # absent blocks, sub-blocks, levels, ...
+        print(f"jaxcave: note: {note}", file=sys.stderr)
     return 0
 
 

@@ -355,3 +355,17 @@ def test_turned_export_runs_like_the_unturned_one(sparse_run, tmp_path):
                 assert float(a[k]) == pytest.approx(float(v), rel=1e-9, abs=1e-9), k
     s = json.loads((out / "summary.json").read_text())
     assert any("bearing 30 deg" in n for n in s["notes"])
+
+
+def test_column_width_must_be_positive(tmp_path):
+    import shutil
+
+    d = tmp_path / "sc"
+    shutil.copytree(SPARSE, d)
+    toml = (d / "sparse.toml").read_text()
+    (d / "sparse.toml").write_text(
+        toml.replace('diluent = ["CAP"]', 'diluent = ["CAP"]\ncolumn_width_m = -4')
+    )
+    with pytest.raises(ValueError, match=r"'dilution.column_width_m'.*> 0") as e:
+        runner.load_scenario(d / "sparse.toml")
+    assert str(e.value).startswith(str(d / "sparse.toml")) and "-4" in str(e.value)
