@@ -371,6 +371,7 @@ def read_block_model_csv(
         volume = sizes[0] * sizes[1] * sizes[2]
     counts = np.bincount(flat, minlength=n_cells)
     present = counts > 0
+    single = bool(np.all(counts <= 1))
     if full and not present.all():
         _missing_blocks(table, found, axes, present, shape, origin, h)
 
@@ -416,7 +417,11 @@ def read_block_model_csv(
                 values = _numbers_or_missing(table, j, slow=_slow)
         if lookup is not None:
             codes[name] = types.MappingProxyType(lookup)
-            grid = _majority(flat, values, weight, n_cells, len(lookup))
+            if single:
+                grid = np.full(n_cells, -1, np.int32)
+                grid[flat] = values  # one row per cell: its label
+            else:
+                grid = _majority(flat, values, weight, n_cells, len(lookup))
         else:
             absent = ~np.isfinite(values)
             if sentinels.size:

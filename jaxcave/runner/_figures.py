@@ -120,19 +120,25 @@ def _material_plot(ax, inputs, mat, j, k, view, title):
 
 
 def _footprint_outlines(ax, inputs):
-    """Outline each footprint cell, one colour per drawpoint (a one-cell footprint
-    is the cell under the marker)."""
+    """Outline each footprint cell in black (a one-cell footprint is the cell under
+    the marker), with a legend entry."""
+    from matplotlib.lines import Line2D
     from matplotlib.patches import Rectangle
 
     t = inputs.table
     h = t.cell_size_m
-    for d, fp in enumerate(inputs.drawpoints.cells):
+    for fp in inputs.drawpoints.cells:
         for i, j, _ in fp:
             x = t.origin_m[0] + (i - 0.5) * h
             y = t.origin_m[1] + (j - 0.5) * h
-            ax.add_patch(
-                Rectangle((x, y), h, h, fill=False, lw=1.5, ec=f"C{(d + 3) % 10}")
-            )
+            ax.add_patch(Rectangle((x, y), h, h, fill=False, lw=1.2, ec="k"))
+    ax.legend(
+        handles=[
+            Line2D([], [], marker="^", color="k", ls="", label="drawpoint"),
+            Rectangle((0, 0), 1, 1, fill=False, ec="k", label="footprint cells"),
+        ],
+        fontsize=7, loc="upper right",
+    )  # fmt: skip
 
 
 def write_figures(
@@ -299,12 +305,11 @@ def _origin_plot(fig, axes, inputs, fields, after, j, k, R):
             cmap="viridis",
         )  # fmt: skip
         fig.colorbar(im, ax=ax, shrink=0.8, label="original elevation (m)")
-    fig.legend(
+    axes[0].legend(
         handles=[Patch(fc=c, ec="k", lw=0.5, label=f"no material: {n}")
                  for n, c in _STATES],
-        fontsize=8, loc="lower center", ncol=3,
+        fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3,
     )  # fmt: skip
-    fig.subplots_adjust(bottom=0.2)
 
 
 def _period_labels(inputs) -> list[str]:
@@ -498,6 +503,13 @@ def _stress_figures(inputs, fields, probes, j, k, R, plt, save):
             im = _show(ax, inputs, f, j, k, view, title=name + rep, **kw)
             ax.set_facecolor("lightgrey")
             fig.colorbar(im, ax=ax, shrink=0.8, label=unit)
+    from matplotlib.patches import Patch
+
+    axes[1, 0].legend(
+        handles=[Patch(fc="lightgrey", ec="k", lw=0.5,
+                       label="no parcel (empty, air or solid rock): no stress")],
+        loc="upper center", bbox_to_anchor=(0.5, -0.18), fontsize=8,
+    )  # fmt: skip
     save(fig, "stress.png")
 
     fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -364,11 +364,13 @@ def input_notes(inputs: FlowInputs) -> list[str]:
                 f"plan column: {c['absent_above_rule']}; {c['absent_below']} below "
                 f"it: {c['absent_below_rule']})"
             )
-        if c["sub_blocked_cells"]:
+        if c["sub_blocked_cells"] or c["partly_covered_cells"]:
             notes.append(
-                f"{name}: {c['rows']} rows aggregated into flow cells of "
-                f"{inputs.table.cell_size_m:g} m ({c['sub_blocked_cells']} cells from "
-                "sub-blocks: tonnes summed, grades tonnage-weighted)"
+                f"{name}: sub-blocks: {c['rows']} rows read into {c['present']} flow "
+                f"cells of {inputs.table.cell_size_m:g} m; cells made of several "
+                f"sub-blocks: {c['sub_blocked_cells']}, cells only partly filled: "
+                f"{c['partly_covered_cells']} (tonnes summed, grades "
+                "tonnage-weighted)"
             )
         if c["missing_values"]:
             parts = ", ".join(f"{k} {v}" for k, v in c["missing_values"].items())
