@@ -467,7 +467,8 @@ def _add_run_options(p, out_default=None):
 _OUTPUTS = (
     "Writes into DIR: drawpoint_report.csv (per period and drawpoint: tonnes, "
     "tonnes per material, dilution %%, d50, grades; ensemble percentiles when "
-    "replicates > 1, with drawpoint_report_replicates.csv), summary.json (input "
+    "replicates > 1, with drawpoint_report_replicates.csv), drawpoint_summary.csv "
+    "(per drawpoint: tonnes, HOD, dilution entry, grades), summary.json (input "
     "hashes, parameters, seed, versions, timings), figures/*.png and "
     "fields/blocks.vti (ParaView). DIR appears only when complete."
 )

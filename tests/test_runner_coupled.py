@@ -80,9 +80,10 @@ def test_coupled_report_has_ordered_bccm_sizes_and_conserves_tonnes(coupled):
     # breakage happened somewhere (alpha > 0, stress > 0): d50 fell below 0.6 m
     assert min(_f(r["d50_m"]) for r in drawn) < 0.59
     P, D = inputs.schedule.shape
-    # report tonnes = the simulator's PeriodRecord tonnes, to the bit
+    # report tonnes = the simulator's PeriodRecord tonnes, to the CSV's 15
+    # significant digits
     ton = np.asarray([float(r["tonnes"]) for r in rows]).reshape(P, D)
-    np.testing.assert_array_equal(ton, np.asarray(res.history.tonnes)[0])
+    np.testing.assert_allclose(ton, np.asarray(res.history.tonnes)[0], rtol=5e-15)
     # ... and = the tonnes the BCCM report blended, counted independently from the
     # extraction log (cell by cell, density x volume); float sums in another order
     np.testing.assert_allclose(ton, res.frag_report["tonnes"][0], rtol=1e-12)

@@ -646,6 +646,8 @@ def run(
             "seed": sc.seed if seed is None else int(seed),
             "replicates": R,
             "periods": len(inputs.periods),
+            # another kernel draws other cells: a resume must use the same one
+            "backend": sc.backend if backend is None else backend,
         }
         every = len(inputs.periods) if checkpoint_every is None else checkpoint_every
         ckpt = Checkpoint(out, every, identity)
