@@ -118,11 +118,15 @@ def test_options(tmp_path):
         bm.attributes["density_kg_m3"], [[[2500.0], [2700.0]], [[2600.0], [2800.0]]]
     )
     assert dict(bm.codes["zone"]) == {"1": 0, "2": 1, "3": 2}
-    # A given cell size is checked: at 1 m the 2 m grid has missing blocks.
+    # A given cell size is checked: at 1 m the 2 m grid has missing blocks
+    # (refused with full=True) and blocks 2 cells apart (refused always).
     cols = {"easting": "xcoord", "density_kg_m3": "Dens_kgm3"}
     assert read_block_model_csv(path, columns=cols, cell_size=2.0).cell_size_m == 2.0
     with pytest.raises(InputError, match="missing block"):
         read_block_model_csv(path, columns=cols, cell_size=1.0, full=True)
+    with pytest.raises(InputError, match="cell_size=1 m is too small") as e:
+        read_block_model_csv(path, columns=cols, cell_size=1.0)
+    assert e.value.column == "XCOORD" and e.value.value == "1 m"
     with pytest.raises(ValueError, match="unknown key"):
         read_block_model_csv(path, columns={"east": "XCOORD"})
     with pytest.raises(InputError, match="no column 'Xc'"):

@@ -360,7 +360,9 @@ def read_block_model_csv(
         index, origin, h = _sub_block_grid(table, found, axes, coords, sizes, cell_size)
     else:
         sizes = None
-        index, origin, h = _block_grid(table, found, axes, coords, cell_size, note)
+        index, origin, h = _block_grid(
+            table, found, axes, coords, cell_size, note, full
+        )
     shape = tuple(int(k.max()) + 1 for k in index)
     flat = np.ravel_multi_index(tuple(index), shape)
     n_cells = int(np.prod(shape))
@@ -457,7 +459,7 @@ def _freeze(values: np.ndarray, shape) -> np.ndarray:
     return grid
 
 
-def _block_grid(table, found, axes, coords, cell_size, note):
+def _block_grid(table, found, axes, coords, cell_size, note, full=False):
     """Whole blocks: the cell size (given or inferred), indices and origin."""
     h = cell_size
     if h is None:
@@ -484,6 +486,8 @@ def _block_grid(table, found, axes, coords, cell_size, note):
         k, o = _grid_axis(table, found[a], c, h, note=note)
         index.append(k)
         origin.append(o)
+        if cell_size is not None and not full:  # full=True: "missing blocks"
+            _check_not_too_fine(table, found[a], k, h)
     if cell_size is None:
         # Refine the size on the longest axis (exact for exactly written spacings).
         a = int(np.argmax([int(k.max()) + 1 for k in index]))
@@ -493,6 +497,24 @@ def _block_grid(table, found, axes, coords, cell_size, note):
             hi = coords[a][index[a] == n - 1][0]
             h = float((hi - lo) / (n - 1))
     return index, origin, h
+
+
+def _check_not_too_fine(table, column, k, h) -> None:
+    """A given cell size that divides the blocks' spacing would read a full model as
+    a sparse one with most cells absent: refuse it."""
+    u = np.unique(k)
+    if u.size < 2:
+        return
+    step = int(np.gcd.reduce(np.diff(u)))
+    if step > 1:
+        raise table.error(
+            None,
+            column,
+            f"every block is a multiple of {step} cells from the next along this "
+            f"axis: the blocks are {step * h:g} m apart, so cell_size={h:g} m is too "
+            "small (it would leave most cells absent)",
+            f"{h:g} m",
+        )
 
 
 def _sizes(table, column, *, slow):
