@@ -125,7 +125,8 @@ def test_cli_writes_parameters_psds_and_figure(tmp_path, capsys):
     assert len(psd) == p.shape[0] * sizes.shape[0]
     measured = np.array([float(r["measured_passing_pct"]) for r in psd])
     want = 100 * np.asarray(cm.fractions_to_passing(pred[0]))
-    np.testing.assert_array_equal(measured, [float(repr(float(v))) for v in want])
+    # CSV floats: 15 significant digits (docs/cli.md)
+    np.testing.assert_array_equal(measured, [float(f"{float(v):.15g}") for v in want])
     fitted = np.array([float(r["normalized_passing_pct"]) for r in psd])
     np.testing.assert_allclose(fitted, measured, atol=1e-3)  # MSE ~ 1e-10 %^2
     png = (out / "bccm_calibration.png").read_bytes()

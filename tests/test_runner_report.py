@@ -57,7 +57,9 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
     res = runner.simulate_scenario(inp, progress=False)
     # column_width_m = 12 m on 4 m cells: one cell either side of the footprint
     col = flow.draw_column_tonnes(inp.block_model, inp.drawpoints, half_width=1)
-    s = json.loads((out / "summary.json").read_text())["drawpoint_summary"]
+    full = json.loads((out / "summary.json").read_text())
+    assert full["backend"] == "jax"  # the kernel that ran (the default)
+    s = full["drawpoint_summary"]
     assert s["column_half_width_cells"] == 1 and s["column_width_m"] == 12.0
     assert s["column_width_from"] == "[dilution] column_width_m"
     rows = {r["drawpoint"]: r for r in _read(out / "drawpoint_summary.csv")}
@@ -95,9 +97,9 @@ def test_default_column_width_from_the_drawpoint_spacing():
 
 
 def test_backend_from_the_scenario_and_the_command_line(tmp_path, monkeypatch):
-    """[flow] backend is read and checked; --backend overrides it; the kernel the
-    run used is the one asked for (recorded in summary.json, and passed to
-    jaxcave.flow.simulate)."""
+    """[flow] backend is read and checked; --backend and simulate_scenario's
+    backend= override it; the kernel asked for is the one jaxcave.flow.simulate
+    gets."""
     from jaxcave import _cli
 
     d = tmp_path / "sc"
@@ -111,22 +113,29 @@ def test_backend_from_the_scenario_and_the_command_line(tmp_path, monkeypatch):
     (d / "sparse.toml").write_text(toml.replace("n = 4.0", 'n = 4.0\nbackend = "auto"'))
     assert runner.load_scenario(d / "sparse.toml").backend == "auto"
 
-    seen = []
-    real = flow.simulate
+    class Stop(Exception):
+        pass
 
-    def spy(*a, backend="jax", **k):
+    seen = []
+
+    def spy(*a, backend="jax", **k):  # records the kernel asked for, runs nothing
         seen.append(backend)
-        return real(*a, backend=backend, **k)
+        raise Stop
 
     monkeypatch.setattr(flow, "simulate", spy)
     args = ["run", str(d / "sparse.toml"), "-q", "--out"]
-    assert _cli.main([*args, str(tmp_path / "a")]) == 0
-    assert _cli.main([*args, str(tmp_path / "b"), "--backend", "jax"]) == 0
+    with pytest.raises(Stop):
+        _cli.main([*args, str(tmp_path / "a")])
+    with pytest.raises(Stop):
+        _cli.main([*args, str(tmp_path / "b"), "--backend", "jax"])
     assert seen == ["auto", "jax"]
-    s = json.loads((tmp_path / "b" / "summary.json").read_text())
-    assert s["backend"] == "jax"
+    inp = runner.build_inputs(runner.load_scenario(d / "sparse.toml"))
+    with pytest.raises(Stop):
+        runner.simulate_scenario(inp, backend="native")
+    assert seen[-1] == "native"
 
 
+@pytest.mark.slow  # a coupled mine-scale run: about 40 s on 2 cores
 def test_mine_scale_follows_the_units_contract(tmp_path):
     """mine-scale: dilution in %, periods numbered from 1, stress readings by the
     periods completed (0 before the draw), floats to 15 significant digits, and no

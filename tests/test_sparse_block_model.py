@@ -314,6 +314,7 @@ def test_scenario_rule_errors(tmp_path, key, value, problem):
     assert f"block_model.{key}" in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.slow  # a second run (about 30 s on 2 cores); the reader is tested above
 def test_turned_export_runs_like_the_unturned_one(sparse_run, tmp_path):
     """The sparse fixture with every coordinate turned to a bearing of 30 deg (the
     model's axes no longer Easting/Northing) gives the same report with the same key:
