@@ -118,11 +118,15 @@ def test_options(tmp_path):
         bm.attributes["density_kg_m3"], [[[2500.0], [2700.0]], [[2600.0], [2800.0]]]
     )
     assert dict(bm.codes["zone"]) == {"1": 0, "2": 1, "3": 2}
-    # A given cell size is checked: at 1 m the 2 m grid has missing blocks.
+    # A given cell size is checked: at 1 m the 2 m grid has missing blocks
+    # (refused with full=True) and blocks 2 cells apart (refused always).
     cols = {"easting": "xcoord", "density_kg_m3": "Dens_kgm3"}
     assert read_block_model_csv(path, columns=cols, cell_size=2.0).cell_size_m == 2.0
     with pytest.raises(InputError, match="missing block"):
+        read_block_model_csv(path, columns=cols, cell_size=1.0, full=True)
+    with pytest.raises(InputError, match="cell_size=1 m is too small") as e:
         read_block_model_csv(path, columns=cols, cell_size=1.0)
+    assert e.value.column == "XCOORD" and e.value.value == "1 m"
     with pytest.raises(ValueError, match="unknown key"):
         read_block_model_csv(path, columns={"east": "XCOORD"})
     with pytest.raises(InputError, match="no column 'Xc'"):
@@ -176,7 +180,7 @@ CORPUS = [
 @pytest.mark.parametrize("name, line, column, value, problem", CORPUS)
 def test_broken_block_models(name, line, column, value, problem, slow):
     with pytest.raises(InputError, match=problem) as info:
-        read_block_model_csv(DATA / name, _slow=slow)
+        read_block_model_csv(DATA / name, _slow=slow, full=True)
     err = info.value
     assert isinstance(err, ValueError)
     message = str(err)
@@ -257,3 +261,15 @@ def test_fast_path_equals_reference(tmp_path, variant):
     cu = np.empty(shape)
     cu[tuple(idx.T)] = [float(c) for c in columns[5]]
     np.testing.assert_array_equal(fast.attributes["Cu"], cu)
+
+
+def test_sparse_by_default_full_on_request():
+    """A block absent from the box is kept absent (sparse exports); full=True
+    refuses it (the corpus above)."""
+    bm = read_block_model_csv(DATA / "bm_missing_block.csv")
+    assert bm.shape == (3, 2, 2) and bm.n_absent == 1
+    assert not bm.present[1, 0, 1] and int(bm.present.sum()) == 11
+    assert np.isnan(bm.attributes["CU_PCT"][1, 0, 1])
+    assert bm.attributes["Rock"][1, 0, 1] == -1
+    full = read_block_model_csv(DATA / "bm_massflow_good.csv")
+    assert full.present is None and full.n_absent == 0

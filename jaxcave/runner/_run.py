@@ -30,7 +30,15 @@ from .._fs import OutputError, OutputFolder
 from ..io import write_csv, write_netcdf, write_vti
 from ._checkpoint import Checkpoint, check_flow_states
 from ._inputs import FlowInputs, build_inputs
-from ._report import ensemble_report_columns, report_columns
+from ._report import (
+    CSV_FLOATS,
+    drawpoint_summary,
+    ensemble_report_columns,
+    field_metadata,
+    grade_fields,
+    input_notes,
+    report_columns,
+)
 from ._scenario import Scenario, ScenarioError, load_scenario
 
 __all__ = [
@@ -54,6 +62,7 @@ FIELD_UNITS = {
     "sigma_v_ratio": "1",
 }
 REPLICATE_REPORT = "drawpoint_report_replicates.csv"
+DRAWPOINT_SUMMARY = "drawpoint_summary.csv"
 SUMMARY = "summary.json"
 SEED_MAX = 2**63 - 1  # jax.random.key takes a signed 64-bit integer
 
@@ -94,6 +103,7 @@ class RunResult:
             period), (nx, ny, nz) with NaN where there is no parcel; and the
             extraction-level probes ``probes`` (``names``, ``period``,
             ``mass_drawn_t``, ``ratio`` (T, n)); else None.
+        backend: the flow kernel that ran (``"jax"``, ``"native"``, ``"auto"``).
     """
 
     inputs: FlowInputs
@@ -105,6 +115,7 @@ class RunResult:
     frag_report: dict | None = None
     coupled_timings: dict | None = None
     stress: dict | None = None
+    backend: str = "jax"
 
 
 def simulate_scenario(
@@ -116,6 +127,7 @@ def simulate_scenario(
     workers: int | None = None,
     checkpoint: Checkpoint | None = None,
     resume: bool = False,
+    backend: str | None = None,
 ) -> RunResult:
     """Simulate the scenario's schedule (``jaxcave.flow.simulate`` or, for several
     replicates, ``simulate_ensemble``; with a ``[coupling]`` table
@@ -132,8 +144,11 @@ def simulate_scenario(
             time and save the states after each chunk (:mod:`._checkpoint`).
         resume: continue from ``checkpoint``'s saved states (bit for bit the
             uninterrupted run).
+        backend: the flow kernel (``"jax"``, ``"native"``, ``"auto"``); default
+            the scenario's ``[flow] backend``.
     """
     sc = inputs.scenario
+    backend = sc.backend if backend is None else backend
     R = sc.replicates if replicates is None else _count(replicates, "replicates", 1)
     seed = sc.seed if seed is None else _count(seed, "seed", 0, SEED_MAX)
     key = jax.random.key(seed)
@@ -142,25 +157,31 @@ def simulate_scenario(
     if resume and checkpoint is None:
         raise ValueError("resume: needs a checkpoint")
     if inputs.coupling is not None:
-        return _simulate_coupled(
-            inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume
-        )
+        res = _simulate_coupled(
+            inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume,
+            backend,
+        )  # fmt: skip
+        return dataclasses.replace(res, backend=backend)
     if checkpoint is not None:
-        st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume)
+        st, h = _simulate_in_chunks(args, R, key, progress, checkpoint, resume, backend)
         jax.block_until_ready(h)
-        return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
+        return RunResult(
+            inputs, R, seed, st, h, time.perf_counter() - t0, backend=backend
+        )
     if R == 1:
-        st, h = flow.simulate(*args, key=key, progress=progress)
+        st, h = flow.simulate(*args, key=key, progress=progress, backend=backend)
         st, h = jax.tree.map(lambda x: x[None], (st, h))
     else:
         st, h = flow.simulate_ensemble(
-            *args, keys=jax.random.split(key, R), progress=progress
+            *args, keys=jax.random.split(key, R), progress=progress, backend=backend
         )
     jax.block_until_ready(h)
-    return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0)
+    return RunResult(inputs, R, seed, st, h, time.perf_counter() - t0, backend=backend)
 
 
-def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
+def _simulate_in_chunks(
+    args, R, key, progress, ckpt: Checkpoint, resume: bool, backend: str = "jax"
+):
     """The flow-only run, ``ckpt.every`` periods at a time, saved after each."""
     bm, dps, sched, params = args
     P = sched.shape[0]
@@ -190,13 +211,15 @@ def _simulate_in_chunks(args, R, key, progress, ckpt: Checkpoint, resume: bool):
         if R == 1:
             one = jax.tree.map(lambda x: x[0], states)
             st, h = flow.simulate(
-                bm, dps, part, params, key=key, state=one, progress=progress
-            )
+                bm, dps, part, params, key=key, state=one, progress=progress,
+                backend=backend,
+            )  # fmt: skip
             st, h = jax.tree.map(lambda x: x[None], (st, h))
         else:
             st, h = flow.simulate_ensemble(
-                bm, dps, part, params, keys=keys, states=states, progress=progress
-            )
+                bm, dps, part, params, keys=keys, states=states, progress=progress,
+                backend=backend,
+            )  # fmt: skip
         states = st
         history = jax.tree.map(
             lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)], axis=1),
@@ -267,8 +290,9 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
 
 
 def _simulate_coupled(
-    inputs, args, R, seed, key, progress, t0, workers=None, ckpt=None, resume=False
-) -> RunResult:
+    inputs, args, R, seed, key, progress, t0, workers=None, ckpt=None, resume=False,
+    backend="jax",
+) -> RunResult:  # fmt: skip
     from ..coupled import simulate_coupled_ensemble
 
     c = inputs.coupling
@@ -281,6 +305,7 @@ def _simulate_coupled(
         progress=progress,
         probes=probes,
         workers=workers,
+        backend=backend,
     )
     # replicates run concurrently on the CPU cores (results identical to
     # sequential runs: each depends on its key only)
@@ -324,7 +349,8 @@ def _simulate_coupled(
 def extraction_probes(inputs: FlowInputs) -> tuple:
     """Load-cell probes on the extraction level (the lowest drawpoint level): the
     drawpoint cells (``drawpoints``) and the other caved cells of that level
-    (``pillars``, absent when there are none)."""
+    (``other_caved``, absent when there are none; in a mine these cells are
+    the pillars' places, in the model they are broken rock)."""
     from ..coupled import LoadCellProbe
 
     k0 = min(c[2] for fp in inputs.drawpoints.cells for c in fp)
@@ -333,7 +359,7 @@ def extraction_probes(inputs: FlowInputs) -> tuple:
     pil = [(int(i), int(j)) for i, j in np.argwhere(gran) if (i, j) not in set(dp)]
     probes = [LoadCellProbe("drawpoints", dp, level=k0)]
     if pil:
-        probes.append(LoadCellProbe("pillars", pil, level=k0))
+        probes.append(LoadCellProbe("other_caved", pil, level=k0))
     return tuple(probes)
 
 
@@ -492,6 +518,9 @@ def write_outputs(
         with folder.writing("draw_control_report.csv"):
             files += write_draw_control(result, stage)
         notes.append(draw_control_note(inp))
+    summ = drawpoint_summary(inp, result.states, result.history, sc.percentiles)
+    with folder.writing(DRAWPOINT_SUMMARY) as p:
+        files.append(write_csv(p, summ.columns))
     fields = run_fields(result) if (sc.figures or sc.fields) else None
     if sc.figures:
         from ._figures import write_figures
@@ -504,10 +533,14 @@ def write_outputs(
         bands["percentiles"] = sc.percentiles
         probes = None if result.stress is None else result.stress["probes"]
         with folder.writing("figures") as p:
-            files += write_figures(inp, fields, bands, p, probes=probes)
+            files += write_figures(
+                inp, fields, bands, p, probes=probes, summary=summ,
+                history=result.history, states=result.states,
+            )  # fmt: skip
     if sc.fields:
         with folder.writing("fields") as p:
             p.mkdir()
+        fields = {**fields, **grade_fields(inp)}  # the grades as read
         with folder.writing("fields/blocks.nc") as p:
             files.append(
                 write_netcdf(
@@ -516,6 +549,7 @@ def write_outputs(
                     origin_m=inp.table.origin_m,
                     cell_size_m=inp.table.cell_size_m,
                     units={k: u for k, u in FIELD_UNITS.items() if k in fields},
+                    variables=field_metadata(inp),
                     attributes={
                         "title": sc.name,
                         "source": f"jaxcave {_versions()['jaxcave']}",
@@ -536,6 +570,7 @@ def write_outputs(
             notes.append(f"3D fields not written: {e}")
     if sc.coupling is not None:
         notes.append(coupling_note(sc))
+    notes += input_notes(inp)
     timing = dict(timings or {})
     timing["simulate_s"] = result.seconds
     if result.coupled_timings is not None:
@@ -571,6 +606,10 @@ def write_outputs(
         },
         "periods": list(inp.periods),
         "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
+        "backend": result.backend,
+        "block_model_read": None if inp.sparse is None else inp.sparse.counts,
+        "drawpoint_summary": summ.definition,
+        "csv_floats": CSV_FLOATS,
         "replicates": R,
         "seed": result.seed,
         "key": f"jax.random.key({result.seed})"
@@ -622,6 +661,7 @@ def run(
     checkpoint_every: int | None = None,
     resume: bool = False,
     force: bool = False,
+    backend: str | None = None,
 ) -> Path:
     """Load, check, simulate and write a scenario: the ``jaxcave run`` command.
 
@@ -649,6 +689,8 @@ def run(
                 "seed": seed,
                 "replicates": R,
                 "periods": len(inputs.periods),
+                # another kernel draws other cells: a resume must use the same one
+                "backend": sc.backend if backend is None else backend,
             }
             every = (
                 len(inputs.periods) if checkpoint_every is None else checkpoint_every
@@ -662,6 +704,7 @@ def run(
             workers=workers,
             checkpoint=ckpt,
             resume=resume,
+            backend=backend,
         )
         path = write_outputs(result, out, timings={"read_s": t_read}, folder=folder)
         if ckpt is not None:

@@ -1,0 +1,161 @@
+"""The per-drawpoint summary of every run (HOD, dilution entry with its column, grades,
+ensemble percentiles) checked against the flow's own outputs recomputed here, and a
+run where a drawpoint draws nothing: no RuntimeWarning reaches the user."""
+
+import csv
+import dataclasses
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxcave import flow, runner
+
+SPARSE = Path(__file__).parent / "data" / "sparse"
+
+
+def _read(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def idle_dp_run(tmp_path_factory):
+    """The sparse fixture with two replicates and DPB scheduled 0 t throughout."""
+    d = tmp_path_factory.mktemp("idle") / "sc"
+    shutil.copytree(SPARSE, d)
+    sched = (d / "sparse_schedule.csv").read_text().splitlines()
+    sched = [
+        ",".join([*x.split(",")[:2], "0", x.split(",")[3]]) if ",DPB," in x else x
+        for x in sched
+    ]
+    (d / "sparse_schedule.csv").write_text("\n".join(sched) + "\n")
+    sc = runner.load_scenario(d / "sparse.toml")
+    sc = dataclasses.replace(sc, replicates=2, column_width_m=12.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = runner.run(sc, d.parent / "out", progress=False)
+    return sc, out, [w for w in caught if issubclass(w.category, RuntimeWarning)]
+
+
+def test_no_runtime_warning_when_a_drawpoint_draws_nothing(idle_dp_run):
+    _, out, runtime = idle_dp_run
+    assert runtime == [], [str(w.message) for w in runtime]
+    rows = {r["drawpoint"]: r for r in _read(out / "drawpoint_summary.csv")}
+    assert float(rows["DPB"]["tonnes_mean"]) == 0.0
+    assert rows["DPB"]["dilution_pct_mean"] == ""  # nothing drawn: empty, not 0
+    assert float(rows["DPB"]["hod_pct_mean"]) == 0.0
+
+
+def test_summary_matches_the_flow_outputs(idle_dp_run):
+    sc, out, _ = idle_dp_run
+    inp = runner.build_inputs(sc)
+    res = runner.simulate_scenario(inp, progress=False)
+    # column_width_m = 12 m on 4 m cells: one cell either side of the footprint
+    col = flow.draw_column_tonnes(inp.block_model, inp.drawpoints, half_width=1)
+    full = json.loads((out / "summary.json").read_text())
+    assert full["backend"] == "jax"  # the kernel that ran (the default)
+    s = full["drawpoint_summary"]
+    assert s["column_half_width_cells"] == 1 and s["column_width_m"] == 12.0
+    assert s["column_width_from"] == "[dilution] column_width_m"
+    rows = {r["drawpoint"]: r for r in _read(out / "drawpoint_summary.csv")}
+    dil = list(inp.diluent_ids)
+    for d, name in enumerate(inp.drawpoints.names):
+        r = rows[name]
+        assert float(r["column_t"]) == pytest.approx(col[d], rel=1e-14)
+        t = np.asarray(res.history.tonnes)[:, :, d].sum(axis=1)  # (R,)
+        de = [
+            flow.dilution_entry(
+                jax.tree.map(lambda x, i=i: x[i], res.states), dil, col
+            )[d]
+            for i in range(2)
+        ]
+        hod = 100 * t / col[d]
+        assert float(r["tonnes_mean"]) == pytest.approx(t.mean(), rel=1e-14)
+        assert float(r["hod_pct_mean"]) == pytest.approx(hod.mean(), rel=1e-13)
+        assert float(r["hod_pct_p90"]) == pytest.approx(
+            np.percentile(hod, 90), rel=1e-13
+        )
+        reached = np.isfinite(de)
+        assert float(r["dilution_entry_reached_fraction"]) == reached.mean()
+        if reached.any():
+            assert float(r["dilution_entry_pct_mean"]) == pytest.approx(
+                np.mean(np.asarray(de)[reached]), rel=1e-13
+            )
+
+
+def test_default_column_width_from_the_drawpoint_spacing():
+    inp = runner.build_inputs(runner.load_scenario(runner.bundled_scenario_path()))
+    hw, how = runner._report.column_half_width(inp)
+    # bundled drawpoints: nearest neighbours 6, 4, 6, 4 m apart -> median 5 m,
+    # 2.5 cells of 2 m -> half-width 1 cell (a 6 m column)
+    assert hw == 1 and "5 m" in how
+
+
+def test_backend_from_the_scenario_and_the_command_line(tmp_path, monkeypatch):
+    """[flow] backend is read and checked; --backend and simulate_scenario's
+    backend= override it; the kernel asked for is the one jaxcave.flow.simulate
+    gets."""
+    from jaxcave import _cli
+
+    d = tmp_path / "sc"
+    shutil.copytree(SPARSE, d)
+    toml = (d / "sparse.toml").read_text()
+    (d / "sparse.toml").write_text(
+        toml.replace("n = 4.0", 'n = 4.0\nbackend = "bogus"')
+    )
+    with pytest.raises(ValueError, match=r"'flow.backend'.*expected one of jax"):
+        runner.load_scenario(d / "sparse.toml")
+    (d / "sparse.toml").write_text(toml.replace("n = 4.0", 'n = 4.0\nbackend = "auto"'))
+    assert runner.load_scenario(d / "sparse.toml").backend == "auto"
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def spy(*a, backend="jax", **k):  # records the kernel asked for, runs nothing
+        seen.append(backend)
+        raise Stop
+
+    monkeypatch.setattr(flow, "simulate", spy)
+    args = ["run", str(d / "sparse.toml"), "-q", "--out"]
+    with pytest.raises(Stop):
+        _cli.main([*args, str(tmp_path / "a")])
+    with pytest.raises(Stop):
+        _cli.main([*args, str(tmp_path / "b"), "--backend", "jax"])
+    assert seen == ["auto", "jax"]
+    inp = runner.build_inputs(runner.load_scenario(d / "sparse.toml"))
+    with pytest.raises(Stop):
+        runner.simulate_scenario(inp, backend="native")
+    assert seen[-1] == "native"
+
+
+@pytest.mark.slow  # a coupled mine-scale run: about 40 s on 2 cores
+def test_mine_scale_follows_the_units_contract(tmp_path):
+    """mine-scale: dilution in %, periods numbered from 1, stress readings by the
+    periods completed (0 before the draw), floats to 15 significant digits, and no
+    probe called 'pillars' (the model's extraction level is caved)."""
+    from jaxcave.scenarios import run_mine_scale
+
+    run_mine_scale(
+        scale=0.12, replicates=1, periods=3, out_dir=tmp_path, compare_uncoupled=False,
+        verbose=False,
+    )  # fmt: skip
+    dil = _read(tmp_path / "dilution.csv")
+    assert {"dilution_pct", "cum_dilution_pct"} <= set(dil[0])
+    assert sorted({int(r["period"]) for r in dil}) == [1, 2, 3]
+    pct = [float(r["cum_dilution_pct"]) for r in dil if r["cum_dilution_pct"]]
+    assert pct and all(0.0 <= v <= 100.0 for v in pct)
+    for r in dil:
+        for k, v in r.items():
+            if v and k not in ("drawpoint",):
+                mantissa = v.lstrip("-").split("e")[0].replace(".", "").lstrip("0")
+                assert len(mantissa) <= 15, (k, v)
+    stress = _read(tmp_path / "extraction_level_stress.csv")
+    assert {r["probe"] for r in stress} == {"drawpoints", "between_drawpoints", "level"}
+    assert min(int(r["period"]) for r in stress) == 0
