@@ -36,6 +36,13 @@ def _markers(st):
     return np.sort(cm[cm >= 0])
 
 
+_free_fall = jax.jit(C.free_fall)
+_propagate = jax.jit(C.propagate)
+_cave_to = jax.jit(C.cave_to)
+_profile = jax.jit(C.cave_profile)
+_rill = jax.jit(C.rill)
+
+
 def _with_period(st, p):
     return eqx.tree_at(lambda s: s.period, st, jnp.asarray(p, jnp.int32))
 
@@ -51,7 +58,7 @@ def test_free_fall_is_a_column_permutation_with_fall_distances():
     air[1, 1, 2:5] = True  # a hole under three parcels (5, 6, 7) in one column
     _, _, st = _state(cave, air, shape, h=2.0, dps=((0, 0, 0),))
     before = _markers(st)
-    st2, fallen = C.free_fall(st)
+    st2, fallen = _free_fall(st)
     assert int(fallen) == 3
     np.testing.assert_array_equal(_markers(st2), before)
     col = np.asarray(flow.cell_markers(st2))[1, 1]
@@ -76,16 +83,16 @@ def test_caving_closes_the_air_gap_by_the_swell_and_conserves_parcels():
     _, _, st = _state(cave, air, shape, h=2.0, dps=((0, 0, 0),))
     cv = C.init_cave_state(st)
     spec = C.CaveSpec(swell=1.25)
-    p0 = C.cave_profile(st, cv)
+    p0 = _profile(st, cv)
     np.testing.assert_allclose(p0["air_gap_m"], 4 * 2.0)
     np.testing.assert_allclose(p0["cave_back_m"], 8 * 2.0)
     mask = np.zeros(shape, bool)
     mask[:, :, :8] = True
     mask[1, 2, :12] = True  # one column caves 4 more cells
-    st2, cv2, n = C.cave_to(st, cv, mask, spec)
-    st2, fallen = C.free_fall(st2)
+    st2, cv2, n = _cave_to(st, cv, mask, spec)
+    st2, fallen = _free_fall(st2)
     assert int(n) == 4 and int(fallen) == 4
-    p = C.cave_profile(st2, cv2)
+    p = _profile(st2, cv2)
     # closed form: cave back +4 cells, gap - (1.25 - 1) * 4 cells
     assert float(p["cave_back_m"][1, 2]) == 12 * 2.0
     np.testing.assert_allclose(float(p["air_gap_m"][1, 2]), (4 - 0.25 * 4) * 2.0)
@@ -119,9 +126,9 @@ def _propagate_periods(st, spec, P):
     backs, gaps = [], []
     for p in range(P):
         st = _with_period(st, p)
-        st, cv, _ = C.propagate(st, cv, spec)
-        st, _ = C.free_fall(st)
-        prof = C.cave_profile(st, cv)
+        st, cv, _ = _propagate(st, cv, spec)
+        st, _ = _free_fall(st)
+        prof = _profile(st, cv)
         backs.append(float(prof["cave_back_m"][1, 1]))
         gaps.append(float(prof["air_gap_m"][1, 1]))
     return st, cv, backs, gaps
@@ -172,7 +179,7 @@ def test_rilled_tower_is_the_repose_triangle_within_one_cell(deg):
     _, _, st = _state(None, air, (nx, 1, nz), dps=((0, 0, 0),))
     before = _markers(st)
     spec = C.CaveSpec(repose_deg=deg)
-    st2, moves, settled = jax.jit(C.rill)(st, spec)
+    st2, moves, settled = _rill(st, spec)
     assert bool(settled) and int(moves) > 0
     np.testing.assert_array_equal(_markers(st2), before)
     H = _heights(st2)[:, 0]
@@ -237,7 +244,17 @@ def test_pile_drawn_from_one_drawpoint_settles_to_the_repose_within_one_cell():
 # --- a growing cave over periods, both backends -------------------------------------
 
 
+_RUNS = {}
+
+
 def _growing(backend, key):
+    k = (backend, int(jax.random.key_data(key)[-1]))
+    if k not in _RUNS:
+        _RUNS[k] = _growing_run(backend, key)
+    return _RUNS[k]
+
+
+def _growing_run(backend, key):
     nx, ny, nz = 7, 7, 14
     cave = np.zeros((nx, ny, nz), bool)
     cave[:, :, :5] = True
@@ -295,7 +312,7 @@ def test_cave_steps_are_one_function_for_both_backends():
     pytest.importorskip("jaxcave.flow._native")
     if not flow.native_available():
         pytest.skip("no C compiler")
-    run = _growing("native", jax.random.key(1))
+    run = _growing("native", jax.random.key(0))
     spec = C.CaveSpec(swell=1.1, repose_deg=38.0)
     a = jax.jit(C.settle)(run.state, spec)
     b = C.settle(run.state, spec)
@@ -303,6 +320,7 @@ def test_cave_steps_are_one_function_for_both_backends():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_ensemble_replicate_equals_single_run():
     keys = jax.random.split(jax.random.key(5), 2)
     nx, ny, nz = 5, 5, 10

@@ -499,45 +499,42 @@ def _rill_round(state: FlowState, tan_phi, radius: int):
     give = valid & (n_gran > 0)
     recv = valid & (H <= top)
     big = jnp.int32(nz + 2)
-    cache = {}
-
-    def shift(name, x, dy, dx, fill):
-        key = (name, dy, dx)
-        if key not in cache:
-            p = jnp.pad(x, ((radius, radius), (radius, radius)), constant_values=fill)
-            cache[key] = p[
-                radius + dy : radius + dy + ny, radius + dx : radius + dx + nx
-            ]
-        return cache[key]
-
     offs = _offsets(radius)
-    best = jnp.full((ny, nx), -jnp.inf, dt)
-    bsel = jnp.full((ny, nx), -1, jnp.int32)
-    lvl = H - 1  # level of the top parcel
-    for o, (dy, dx, L, path) in enumerate(offs):
-        Hn = shift("H", H, dy, dx, big)
-        dh = H - Hn
-        ok = (
-            give
-            & shift("recv", recv, dy, dx, False)
-            & (shift("top", top, dy, dx, -1) >= lvl)  # open at the parcel's level
-            & (dh >= 2)  # the parcel drops at least one level
-            # steeper than the angle of repose by a full cell: integer heights of
-            # a slope at the angle differ from it by less than one cell
-            & (dh.astype(dt) >= tan_phi * L + 1.0 - 1e-9)
-        )
-        for my, mx in path:  # it rolls over open columns no higher than itself
-            ok = (
-                ok
-                & (shift("H", H, my, mx, big) <= lvl)
-                & (shift("top", top, my, mx, -1) >= lvl)
-            )
-        # the parcel rests on the nearest column where it is stable-ward: nearest
-        # first, then the steepest (a parcel rolls no further than it must)
-        score = jnp.where(ok, dh.astype(dt) / L - 1e3 * L, -jnp.inf)
-        better = score > best
-        best = jnp.where(better, score, best)
-        bsel = jnp.where(better, o, bsel)
+    Pm = max(1, max(len(o[3]) for o in offs))
+    R = radius
+    # (O, 1 + Pm) plan offsets: the target first, then the columns rolled over
+    # (padded with the target, whose own conditions hold whenever it is eligible)
+    oy = np.array(
+        [[o[0]] + [m[0] for m in o[3]] + [o[0]] * (Pm - len(o[3])) for o in offs]
+    )
+    ox = np.array(
+        [[o[1]] + [m[1] for m in o[3]] + [o[1]] * (Pm - len(o[3])) for o in offs]
+    )
+    Ls = jnp.asarray([o[2] for o in offs], dt)[:, None, None]
+    jy = jnp.arange(ny)[None, None, :, None] + R + jnp.asarray(oy)[:, :, None, None]
+    ix = jnp.arange(nx)[None, None, None, :] + R + jnp.asarray(ox)[:, :, None, None]
+    Hs = jnp.pad(H, R, constant_values=big)[jy, ix]  # (O, 1 + Pm, ny, nx)
+    Ts = jnp.pad(top, R, constant_values=-1)[jy, ix]
+    Rs = jnp.pad(recv, R, constant_values=False)[jy[:, 0], ix[:, 0]]
+    lvl = (H - 1)[None]  # level of the top parcel
+    dh = H[None] - Hs[:, 0]
+    ok = (
+        give[None]
+        & Rs
+        & (Ts[:, 0] >= lvl)  # the target is open at the parcel's level
+        & (dh >= 2)  # the parcel drops at least one level
+        # steeper than the angle of repose by a full cell: integer heights of
+        # a slope at the angle differ from it by less than one cell
+        & (dh.astype(dt) >= tan_phi * Ls + 1.0 - 1e-9)
+        # it rolls over open columns no higher than itself
+        & jnp.all((Hs[:, 1:] <= lvl[:, None]) & (Ts[:, 1:] >= lvl[:, None]), axis=1)
+    )
+    # the parcel rests on the nearest column that takes it, then the steepest
+    # (a parcel rolls no further than it must)
+    score = jnp.where(ok, dh.astype(dt) / Ls - 1e3 * Ls, -jnp.inf)
+    bsel = jnp.where(jnp.any(ok, axis=0), jnp.argmax(score, axis=0), -1).astype(
+        jnp.int32
+    )
     propose = bsel >= 0
     ody = jnp.asarray([o[0] for o in offs], jnp.int32)
     odx = jnp.asarray([o[1] for o in offs], jnp.int32)
