@@ -15,6 +15,10 @@ from ._block_model import (
     read_block_model_csv as read_block_model_csv,
 )
 from ._cave_dxf import read_cave_dxf as read_cave_dxf
+from ._cave_periods import (
+    read_cave_shapes as read_cave_shapes,
+    read_cave_surface_periods_csv as read_cave_surface_periods_csv,
+)
 from ._cave_surface import read_cave_surface_csv as read_cave_surface_csv
 from ._drawpoints import (
     DrawpointRecord as DrawpointRecord,
@@ -38,6 +42,8 @@ __all__ = [
     "read_block_model_csv",
     "read_cave_dxf",
     "read_cave_surface_csv",
+    "read_cave_shapes",
+    "read_cave_surface_periods_csv",
     "DrawpointRecord",
     "read_drawpoints_csv",
     "DrawScheduleTable",

@@ -57,12 +57,20 @@ def read_cave_surface_csv(
         raise InputError(table.path, "the cave surface has no rows")
     found = find_columns(table, SURFACE_ALIASES, required=tuple(SURFACE_ALIASES))
     e, n, z = (parse_numbers(table, found[a]) for a in SURFACE_ALIASES)
+    return _surface_mask(table, found, e, n, z, np.arange(len(table.lines)),
+                         block_model, missing)  # fmt: skip
+
+
+def _surface_mask(table, found, e, n, z, rows, block_model, missing, what=""):
+    """The mask of the surface given by the table rows ``rows`` (indices)."""
+    e, n, z = e[rows], n[rows], z[rows]
     u = block_model.fractional_index(e, n, np.zeros_like(e))[:, :2]
     k = np.round(u)
     nx, ny, nz = block_model.shape
     for a, axis in enumerate(("easting", "northing")):
         size = block_model.shape[a]
         for row in np.flatnonzero(np.abs(u[:, a] - k[:, a]) > GRID_TOL):
+            row = rows[row]
             raise table.error(
                 int(row),
                 found[axis],
@@ -71,6 +79,7 @@ def read_cave_surface_csv(
                 table.rows[int(row)][found[axis]],
             )
         for row in np.flatnonzero((k[:, a] < 0) | (k[:, a] >= size)):
+            row = rows[row]
             raise table.error(
                 int(row),
                 found[axis],
@@ -80,18 +89,18 @@ def read_cave_surface_csv(
     i, j = k[:, 0].astype(np.int64), k[:, 1].astype(np.int64)
     surface = np.full((nx, ny), np.nan)
     first_line = np.full((nx, ny), -1)
-    for row in range(len(table.lines)):
-        if first_line[i[row], j[row]] >= 0:
+    for r, row in enumerate(rows):
+        if first_line[i[r], j[r]] >= 0:
             raise table.error(
-                row,
+                int(row),
                 found["easting"],
-                "duplicate plan cell (also on line "
-                f"{table.lines[first_line[i[row], j[row]]]})",
+                "duplicate plan cell" + what + " (also on line "
+                f"{table.lines[first_line[i[r], j[r]]]})",
                 f"{table.rows[row][found['easting']]}, "
                 f"{table.rows[row][found['northing']]}",
             )
-        first_line[i[row], j[row]] = row
-        surface[i[row], j[row]] = z[row]
+        first_line[i[r], j[r]] = row
+        surface[i[r], j[r]] = z[r]
     absent = np.isnan(surface)
     if np.any(absent):
         if missing is None:
@@ -99,9 +108,9 @@ def read_cave_surface_csv(
             xs, ys, _ = block_model.centroids()
             raise InputError(
                 table.path,
-                f"missing plan cell(s): {int(absent.sum())} of the {nx} x {ny} plan "
-                f"cells have no elevation, the first at cell {(ai, aj)}; pass "
-                "missing= to fill them",
+                f"missing plan cell(s){what}: {int(absent.sum())} of the {nx} x "
+                f"{ny} plan cells have no elevation, the first at cell "
+                f"{(ai, aj)}; pass missing= to fill them",
                 column="/".join(
                     table.header[found[a]] for a in ("easting", "northing")
                 ),

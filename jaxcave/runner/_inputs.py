@@ -57,6 +57,7 @@ class FlowInputs:
     grade_names: tuple[str, ...]
     params: flow.FlowParams
     coupling: CoupledModels | None = None
+    cave: object = None  # [cave]: jaxcave.runner._cave.CaveInputs, or None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -226,6 +227,11 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     records = tuple(io.read_drawpoints_csv(scenario.drawpoints, table))
     names = [r.name for r in records]
     plan = io.read_schedule_csv(scenario.schedule, names)
+    cave_in = None
+    if scenario.cave is not None:
+        from ._cave import build_cave
+
+        cave, cave_in = build_cave(scenario, table, cave, plan.periods)
 
     attributes = {g: np.asarray(table.attributes[g], float) for g in grades}
     coupled = None
@@ -297,4 +303,5 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         grade_names=grades,
         params=params,
         coupling=coupled,
+        cave=cave_in,
     )

@@ -92,6 +92,7 @@ class RunResult:
     frag_report: dict | None = None
     coupled_timings: dict | None = None
     stress: dict | None = None
+    cave: dict | None = None  # [cave] runs: jaxcave.runner._cave outputs
 
 
 def simulate_scenario(
@@ -132,6 +133,12 @@ def simulate_scenario(
     args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
     if resume and checkpoint is None:
         raise ValueError("resume: needs a checkpoint")
+    if inputs.cave is not None:
+        if checkpoint is not None:
+            raise ScenarioError(sc.path, "checkpoints do not cover [cave] runs yet")
+        from ._cave import simulate_cave_scenario
+
+        return simulate_cave_scenario(inputs, R, seed, key, progress, t0)
     if inputs.coupling is not None:
         return _simulate_coupled(
             inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume
@@ -464,6 +471,10 @@ def write_outputs(
             )
             files.append(write_csv(stage / REPORT, ens))
         fields = run_fields(result) if (sc.figures or sc.fields) else None
+        if result.cave is not None and fields is not None:
+            from ._cave import cave_fields
+
+            fields.update(cave_fields(result))
         if sc.figures:
             from ._figures import write_figures
 
@@ -501,6 +512,10 @@ def write_outputs(
                 )
             except ImportError as e:
                 notes.append(f"3D fields not written: {e}")
+        if result.cave is not None:
+            from ._cave import write_cave_outputs
+
+            files += write_cave_outputs(result, stage, sc.figures, sc.fields)
         if sc.coupling is not None:
             notes.append(coupling_note(sc))
         timing = dict(timings or {})
@@ -561,6 +576,10 @@ def write_outputs(
             "x64": bool(jax.config.jax_enable_x64),
             "timings_s": timing,
         }
+        if result.cave is not None:
+            from ._cave import cave_summary
+
+            summary["cave"] = cave_summary(result)
         (stage / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
         if out.exists():
             old = out.with_name(f".{out.name}.old-{stage.name.rsplit('-', 1)[-1]}")

@@ -104,6 +104,7 @@ class Scenario:
     drawbells: bool = False
     cave_dxf: Path | None = None
     cave_dxf_layers: tuple[str, ...] | None = None
+    cave: Any = None  # [cave]: jaxcave.runner._cave.CaveScenario, or None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -117,6 +118,8 @@ class Scenario:
             files["cave_surface"] = self.cave_surface
         if self.cave_dxf is not None:
             files["cave_dxf"] = self.cave_dxf
+        if self.cave is not None:
+            files.update(self.cave.files())
         return files
 
 
@@ -140,6 +143,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
     "coupling": frozenset(),  # nested tables: checked by _coupling.parse_coupling
+    "cave": frozenset(),  # checked by _cave.parse_cave
 }
 _REQUIRED = ("inputs", "block_model", "flow", "dilution")
 
@@ -254,7 +258,7 @@ def load_scenario(path: str | Path) -> Scenario:
             )
         if not isinstance(value, dict):
             raise r.error(table, "expected a table ([name])", value)
-        if table == "coupling":
+        if table in ("coupling", "cave"):
             continue
         for key in value:
             if key not in _SCHEMA[table]:
@@ -286,6 +290,11 @@ def load_scenario(path: str | Path) -> Scenario:
     from ._coupling import parse_coupling
 
     coupled = parse_coupling(path, data.get("coupling"))
+    from ._cave import parse_cave
+
+    cave = parse_cave(path, data.get("cave"))
+    if cave is not None and coupled is not None:
+        raise r.error("cave", "a [cave] table cannot be combined with [coupling] yet")
     fp = r.get("drawpoints", "footprint_m", None)
     if fp is not None:
         if (
@@ -347,6 +356,7 @@ def load_scenario(path: str | Path) -> Scenario:
         drawbells=r.boolean("drawpoints", "drawbells", False),
         cave_dxf=cave_dxf,
         cave_dxf_layers=layers,
+        cave=cave,
     )
 
 
