@@ -21,6 +21,7 @@ from ._cave import (
     simulate_cave_ensemble,
 )
 from ._kernel import PeriodRecord, run_period
+from ._markers import marker_recovery, recovery_metrics, synthetic_recoveries
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import NativeBackendError, native_available
 from ._outputs import (
@@ -76,9 +77,11 @@ __all__ = [
     "load_checkpoint",
     "log_capacity_for",
     "make_schedule",
+    "marker_recovery",
     "movement_zone",
     "native_available",
     "parcel_balance",
+    "recovery_metrics",
     "run_period",
     "save_checkpoint",
     "simulate",
@@ -86,6 +89,7 @@ __all__ = [
     "simulate_cave_ensemble",
     "simulate_ensemble",
     "simulate_scan",
+    "synthetic_recoveries",
     "zone_height",
     "zone_width",
 ]

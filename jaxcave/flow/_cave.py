@@ -211,8 +211,8 @@ class CaveRecord(eqx.Module):
         cave_back_m: height of the cave back (bottom face of the first solid cell
             above the caved part of the column).
         muck_top_m: top of the broken column: highest granular cell's top face plus
-            the swell allowance of the column's parcels (height of the grid top
-            face where the column is open).
+            the swell allowance of the column's parcels, at most the cave back
+            (a choked column); NaN where the column has no caved cell.
         air_gap_m: cave back minus top of the broken column (>= 0).
         caved_cells: cells that joined the flow this period ().
         fallen: parcels that fell in the free-fall steps ().
@@ -636,6 +636,9 @@ def cave_profile(state: FlowState, cave: CaveState) -> dict[str, jax.Array]:
     kb, has_back, g, allowance, gap = _gap_cells(c, cave.excess)
     back = jnp.where(has_back, kb.astype(dt) * h, jnp.nan)
     muck = ((g + 1).astype(dt) + allowance) * h
+    # a surveyed shape can cave more rock than the gap holds swollen: the broken
+    # column is then choked up to the cave back (air gap 0), not above it
+    muck = jnp.where(has_back, jnp.minimum(muck, back), muck)
     air = jnp.where(has_back, jnp.maximum(gap, 0.0) * h, jnp.nan)
     return dict(
         cave_back_m=back.T,

@@ -24,6 +24,12 @@ from ._drawpoints import (
     DrawpointRecord as DrawpointRecord,
     read_drawpoints_csv as read_drawpoints_csv,
 )
+from ._markers import (
+    MarkerTable as MarkerTable,
+    RecoveryTable as RecoveryTable,
+    read_markers_csv as read_markers_csv,
+    read_recoveries_csv as read_recoveries_csv,
+)
 from ._netcdf import read_netcdf as read_netcdf, write_netcdf as write_netcdf
 from ._schedule import (
     DrawScheduleTable as DrawScheduleTable,
@@ -49,6 +55,10 @@ __all__ = [
     "DrawScheduleTable",
     "read_schedule_csv",
     "InputError",
+    "MarkerTable",
+    "RecoveryTable",
+    "read_markers_csv",
+    "read_recoveries_csv",
     "read_vti",
     "read_netcdf",
     "write_netcdf",

@@ -408,6 +408,7 @@ def _figures(result, folder: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from ._figures import section_and_plan
 
@@ -430,13 +431,18 @@ def _figures(result, folder: Path) -> list[Path]:
         gap = np.nanmean(cv["air_gap_m"], axis=0)
     fig, ax = plt.subplots(figsize=(7, 4.5))
     init = cv["initial_cave_back_m"][:, j]
-    ax.stairs(z0 + init, xe, color="k", ls=":", label="cave back, start")
+    ax.stairs(z0 + init, xe, baseline=None, color="k", ls=":", label="cave back, start")
     for p in range(P):
         c = plt.cm.viridis(p / max(P - 1, 1))
         ax.stairs(
-            z0 + back[p, :, j], xe, color=c, lw=2, label=f"cave back, {inp.periods[p]}"
+            z0 + back[p, :, j],
+            xe,
+            baseline=None,
+            color=c,
+            lw=2,
+            label=f"cave back, {inp.periods[p]}",
         )
-        ax.stairs(z0 + muck[p, :, j], xe, color=c, lw=1, ls="--")
+        ax.stairs(z0 + muck[p, :, j], xe, baseline=None, color=c, lw=1, ls="--")
     y = t.origin_m[1] + j * h
     ax.set_title(
         f"{inp.scenario.name}: cave back (solid) and top of the broken column "
@@ -445,6 +451,7 @@ def _figures(result, folder: Path) -> list[Path]:
     )
     ax.set_xlabel("Easting (m)")
     ax.set_ylabel("Elevation (m)")
+    ax.set_ylim(z0, z0 + inp.block_model.shape[2] * h)
     ax.legend(fontsize=7, loc="best")
     out.append(folder / "cave_back.png")
     fig.savefig(out[-1], dpi=110, bbox_inches="tight")
@@ -471,6 +478,7 @@ def _figures(result, folder: Path) -> list[Path]:
             )
         a.set_title(f"period {inp.periods[p]}", fontsize=9)
         a.set_xlabel("Easting (m)")
+        a.xaxis.set_major_locator(MaxNLocator(4))
     axes[0][0].set_ylabel("Northing (m)")
     fig.colorbar(im, ax=axes[0].tolist(), label="air gap (m)")
     fig.suptitle(
