@@ -1,0 +1,97 @@
+"""The cave over time: rilling against the angle-of-repose closed form, and marker
+recovery metrics on a synthetic mine whose trial was produced by the model (n = 4).
+
+Prints both tables (the numbers quoted in docs/cave.md) and writes
+results/cave_rilling.csv and results/marker_metrics.csv.
+Run: python experiments/cave_and_markers.py
+"""
+
+import csv
+import math
+import os
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxcave import flow  # noqa: E402
+from jaxcave.flow import (
+    _cave as C,  # noqa: E402
+    _markers as M,  # noqa: E402
+)
+
+
+def rilling():
+    """A 1D tower of N parcels against a wall collapses to the repose triangle."""
+    rows = []
+    nx, nz = 30, 24
+    air = np.ones((nx, 1, nz), bool)
+    air[0] = False
+    bm = flow.BlockModel(
+        np.zeros((nx, 1, nz), int), 2000.0, 0.3, air=air, cell_size=1.0
+    )
+    st = flow.init_state(bm, flow.Drawpoints(["a"], [(0, 0, 0)]), log_capacity=4)
+    rill = jax.jit(C.rill)
+    for deg in (26.57, 35.0, 45.0, 60.0):
+        st2, moves, settled = rill(st, C.CaveSpec(repose_deg=deg))
+        H = (np.asarray(flow.cell_markers(st2)) >= 0).sum(axis=2)[:, 0]
+        t = math.tan(math.radians(deg))
+        line = np.maximum(math.sqrt(2 * nz * t) - t * (np.arange(nx) + 0.5), 0.0)
+        rows.append(
+            dict(
+                repose_deg=deg,
+                parcels=int(H.sum()),
+                moves=int(moves),
+                settled=bool(settled),
+                max_abs_deviation_cells=float(np.abs(H - line).max()),
+            )
+        )
+    return rows
+
+
+def markers():
+    """Recovery metrics of ensembles at several n against a trial made at n = 4."""
+    nx, ny, nz = 9, 5, 12
+    bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cell_size=1.0)
+    dps = flow.Drawpoints(["a", "b"], [(2, 2, 0), (6, 2, 0)])
+    sched = np.full((4, 2), 60.0)
+    cells = [(i, j, k) for i in range(nx) for j in (1, 2, 3) for k in (2, 5, 8)]
+    cid = jnp.asarray([(i * ny + j) * nz + k for i, j, k in cells])
+    truth, _ = flow.simulate(
+        bm, dps, sched, flow.FlowParams(4.0), key=jax.random.key(100), progress=False
+    )
+    obs = M.synthetic_recoveries(truth, cid)
+    keys = jax.random.split(jax.random.key(7), 24)
+    vm = jax.jit(jax.vmap(lambda s: M.marker_recovery(s, cid)))
+    rows = []
+    for n in (1.5, 4.0, 12.0):
+        sts, _ = flow.simulate_ensemble(
+            bm, dps, sched, flow.FlowParams(n), keys=keys, progress=False
+        )
+        m = M.recovery_metrics(vm(sts), obs)
+        rows.append({"label": "predict", "n": n} | {
+            k: v for k, v in m.items() if not k.startswith("p_")
+        })  # fmt: skip
+    return rows
+
+
+def _write(path, rows):
+    os.makedirs("results", exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+if __name__ == "__main__":
+    r = rilling()
+    for row in r:
+        print(row)
+    _write("results/cave_rilling.csv", r)
+    m = markers()
+    for row in m:
+        print(row)
+    _write("results/marker_metrics.csv", m)
