@@ -18,10 +18,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxcave import flow  # noqa: E402
-from jaxcave.flow import (
-    _cave as C,  # noqa: E402
-    _markers as M,  # noqa: E402
-)
+from jaxcave.flow import _cave as C, _markers as M  # noqa: E402
 
 
 def rilling():
