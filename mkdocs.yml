@@ -60,6 +60,7 @@ nav:
       - Stress: stress.md
       - Comminution: comminution.md
       - Gravity flow: flow.md
+      - The cave over time: cave.md
       - Coupled flow: coupled.md
       - Fragmentation during flow: fragmentation_during_flow.md
   - Calibration: calibration.md
