@@ -101,13 +101,22 @@ def test_propagation_rule_from_a_scenario(tmp_path):
         "propagation_rate_m = 2.0\n",
         figures=False,
         fields=False,
+        replicates=2,
     )
     out = runner.run(toml, tmp_path / "out", progress=False)
     cave = json.loads((out / "summary.json").read_text())["cave"]
     assert cave["parcels_conserved"] is True
     assert cave["propagation"] == {"limit_m": 2.0, "rate_m_per_period": 2.0}
-    # at most one 2 m cell per column and period
+    # at most one 2 m cell per column and period (60 columns)
     assert all(0 <= c <= 60 for c in cave["caved_cells_per_period"])
+    assert sum(cave["caved_cells_per_period"]) > 0
+    with open(out / "cave_report.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    for dp in ("DP1", "DP2", "DP3", "DP4"):
+        back = [float(r["cave_back_elevation_m"]) for r in rows if r["drawpoint"] == dp]
+        # replicate mean of one column: each replicate rises 0 or 2 m a period
+        steps = np.diff([512.0, *back])
+        assert np.all((steps >= 0) & (steps <= 2.0)), (dp, back)
 
 
 @pytest.mark.parametrize(
