@@ -171,3 +171,16 @@ def test_too_many_shapes_and_a_bad_period_label_are_one_line_errors(tmp_path):
     assert "by_period.csv:2" in str(e.value)
     assert "not a period of the draw schedule" in str(e.value)
     assert "\n" not in str(e.value)
+
+
+def test_cave_with_coupling_or_checkpoints_is_refused(tmp_path):
+    toml = _scenario(tmp_path, _THREE)
+    text = toml.read_text()
+    toml.write_text(text.replace("[cave]", "[coupling]\nperiod_days = 30\n\n[cave]"))
+    with pytest.raises(ScenarioError, match="cannot be combined with") as e:
+        runner.load_scenario(toml)
+    assert e.value.field == "cave"
+    toml.write_text(text)
+    with pytest.raises(ScenarioError, match="checkpoints do not cover"):
+        runner.run(toml, tmp_path / "out", checkpoint_every=1, progress=False)
+    assert not (tmp_path / "out").exists()
