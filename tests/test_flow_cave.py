@@ -395,3 +395,37 @@ def test_bad_shapes_and_cells_are_one_line_errors():
     spec = C.CaveSpec(swell=[1.1, 1.2])
     with pytest.raises(ValueError, match="2 values for 1 materials"):
         C.simulate_cave(*args[:4], spec, key=key)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not flow.native_available(), reason="no C compiler")
+def test_both_backends_agree_in_law_on_a_growing_cave():
+    # the draws differ in their random streams, the cave steps are shared: the
+    # mean air gap and the rilled parcels over 32 replicates agree within 4
+    # standard errors of the difference (Welch), backend by backend
+    nx, ny, nz = 6, 6, 10
+    cave = np.zeros((nx, ny, nz), bool)
+    cave[:, :, :5] = True
+    bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cave=cave)
+    dps = flow.Drawpoints(["a"], [(2, 3, 0)])
+    shapes = np.zeros((2, nx, ny, nz), bool)
+    shapes[1, :, :, :7] = True
+    spec = C.CaveSpec(swell=1.1, repose_deg=20.0)
+    keys = jax.random.split(jax.random.key(11), 32)
+    stats = {}
+    for backend in ("jax", "native"):
+        run = C.simulate_cave_ensemble(
+            bm, dps, np.full((3, 1), 10 * 16.0), flow.FlowParams(4.0), spec,
+            keys=keys, shapes=shapes, backend=backend, progress=False,
+        )  # fmt: skip
+        gap = np.nansum(np.asarray(run.cave_history.air_gap_m), axis=(2, 3))  # (R, P)
+        rilled = np.asarray(run.cave_history.rilled).sum(axis=1)
+        stats[backend] = (gap[:, -1], rilled)
+        for r in range(keys.shape[0]):
+            one = jax.tree.map(lambda x, r=r: x[r], (run.state, run.cave))
+            assert C.parcel_balance(*one)["ok"]
+    for q in range(2):
+        a, b = stats["jax"][q].astype(float), stats["native"][q].astype(float)
+        se = np.sqrt(a.var(ddof=1) / a.size + b.var(ddof=1) / b.size)
+        assert abs(a.mean() - b.mean()) < 4 * se + 1e-12, (q, a.mean(), b.mean(), se)
+        assert a.std() > 0  # the statistic is random, so the comparison says something
