@@ -2,8 +2,9 @@
 recovery metrics on a synthetic mine whose trial was produced by the model (n = 4).
 
 Prints both tables (the numbers quoted in docs/cave.md) and writes
-results/cave_rilling.csv and results/marker_metrics.csv.
-Run: python experiments/cave_and_markers.py
+results/cave_rilling.csv and results/marker_metrics.csv; with ``--fit`` (needs
+``jaxcave.flow.expected_grad``) also fits n to the trial (results/marker_fit.csv).
+Run: python experiments/cave_and_markers.py [--fit]
 """
 
 import csv
@@ -75,6 +76,28 @@ def markers():
     return rows
 
 
+def fit():
+    """Fit n to a trial made at n = 4 (every block of k >= 1 marked, six periods)."""
+    from jaxcave.flow import _marker_fit as F
+
+    nx, ny, nz = 9, 5, 12
+    bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cell_size=1.0)
+    dps = flow.Drawpoints(["a", "b"], [(2, 2, 0), (6, 2, 0)])
+    sched = np.full((6, 2), 60.0)
+    cells = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(1, nz)]
+    cid = np.array([(i * ny + j) * nz + k for i, j, k in cells])
+    truth, _ = flow.simulate(
+        bm, dps, sched, flow.FlowParams(4.0), key=jax.random.key(100), progress=False
+    )
+    obs = M.synthetic_recoveries(truth, cid)
+    keys = jax.random.split(jax.random.key(7), 64)
+    f = F.fit_recoveries(bm, dps, sched, cid, obs, keys=keys, n0=2.0)
+    return [
+        dict(label="fit", true_n=4.0, n=f.n, n_se=f.n_se, threshold=f.threshold,
+             converged=f.converged, steps=len(f.history))
+    ]  # fmt: skip
+
+
 def _write(path, rows):
     os.makedirs("results", exist_ok=True)
     with open(path, "w", newline="") as f:
@@ -92,3 +115,7 @@ if __name__ == "__main__":
     for row in m:
         print(row)
     _write("results/marker_metrics.csv", m)
+    if "--fit" in __import__("sys").argv:
+        f = fit()
+        print(f[0])
+        _write("results/marker_fit.csv", f)
