@@ -184,3 +184,12 @@ def test_cave_with_coupling_or_checkpoints_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match="checkpoints do not cover"):
         runner.run(toml, tmp_path / "out", checkpoint_every=1, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_bundled_growing_cave_scenario_loads():
+    sc = runner.load_scenario(runner.bundled_scenario_path("demo_cave"))
+    inp = runner.build_inputs(sc)
+    assert len(sc.cave.shapes) == 3 and inp.cave.spec.rilling
+    assert [m is not None for m in inp.cave.shapes] == [True] * 3 + [False] * 3
+    # the cave at the start is the first period's shape: 6 caved levels of 14
+    assert int(np.asarray(inp.block_model.cave).sum()) == 60 * 6
