@@ -324,10 +324,14 @@ def _period_fields(result, p: int) -> dict[str, np.ndarray]:
     inp = result.inputs
     nx, ny, nz = inp.block_model.shape
     h = inp.table.cell_size_m
+    import warnings
+
     cp = result.cave["caved_period"]
-    back = np.nanmean(result.cave["cave_back_m"][:, p], axis=0)
-    muck = np.nanmean(result.cave["muck_top_m"][:, p], axis=0)
-    gap = np.nanmean(result.cave["air_gap_m"][:, p], axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: open columns
+        back = np.nanmean(result.cave["cave_back_m"][:, p], axis=0)
+        muck = np.nanmean(result.cave["muck_top_m"][:, p], axis=0)
+        gap = np.nanmean(result.cave["air_gap_m"][:, p], axis=0)
     zc = (np.arange(nz) + 0.5) * h
     inside = (zc[None, None, :] > muck[..., None]) & (
         zc[None, None, :] < back[..., None]
