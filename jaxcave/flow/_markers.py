@@ -40,7 +40,7 @@ def marker_recovery(state: FlowState, cell_ids: jax.Array) -> dict[str, jax.Arra
     t = jnp.where(valid, state.parcel_density[mk] * (g.cell_size**3 / 1000.0), 0.0)
     d = jnp.where(valid, state.log_drawpoint, D)
     # tonnes drawn per drawpoint up to each log entry: cumsum within drawpoints
-    order = jnp.argsort(d * L + pos, stable=True)
+    order = jnp.argsort(d, stable=True)  # log order kept within each drawpoint
     c = jnp.cumsum(t[order])
     ds = d[order]
     first = jnp.searchsorted(ds, ds, side="left")
