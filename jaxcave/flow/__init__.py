@@ -8,8 +8,21 @@ drivers (:func:`simulate`, :func:`simulate_ensemble`, :func:`simulate_scan`,
 checkpoints) and derived outputs.
 """
 
+from ._cave import (
+    CaveRecord,
+    CaveRun,
+    CaveSpec,
+    CaveState,
+    cave_period,
+    cave_profile,
+    drawpoint_air_gap,
+    parcel_balance,
+    simulate_cave,
+    simulate_cave_ensemble,
+)
 from ._grad import expected_grad, score_function_estimate
 from ._kernel import PathwiseGradientError, PeriodRecord, run_period
+from ._markers import marker_recovery, recovery_metrics, synthetic_recoveries
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import NativeBackendError, native_available
 from ._outputs import (
@@ -45,18 +58,25 @@ __all__ = [
     "ROCK",
     "VOID",
     "BlockModel",
+    "CaveRecord",
+    "CaveRun",
+    "CaveSpec",
+    "CaveState",
     "Drawpoints",
     "FlowParams",
     "FlowState",
     "NativeBackendError",
     "PathwiseGradientError",
     "PeriodRecord",
+    "cave_period",
+    "cave_profile",
     "cell_markers",
     "cumulative_dilution",
     "dilution",
     "dilution_entry",
     "displaced_zone",
     "displacement",
+    "drawpoint_air_gap",
     "draw_column_tonnes",
     "ensemble_bands",
     "expected_grad",
@@ -68,15 +88,21 @@ __all__ = [
     "load_checkpoint",
     "log_capacity_for",
     "make_schedule",
+    "marker_recovery",
     "movement_zone",
     "native_available",
+    "parcel_balance",
+    "recovery_metrics",
     "run_period",
     "save_checkpoint",
     "scale_n",
     "score_function_estimate",
     "simulate",
+    "simulate_cave",
+    "simulate_cave_ensemble",
     "simulate_ensemble",
     "simulate_scan",
+    "synthetic_recoveries",
     "zone_height",
     "zone_width",
 ]

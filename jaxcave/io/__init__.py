@@ -16,10 +16,20 @@ from ._block_model import (
     read_block_model_csv as read_block_model_csv,
 )
 from ._cave_dxf import read_cave_dxf as read_cave_dxf
+from ._cave_periods import (
+    read_cave_shapes as read_cave_shapes,
+    read_cave_surface_periods_csv as read_cave_surface_periods_csv,
+)
 from ._cave_surface import read_cave_surface_csv as read_cave_surface_csv
 from ._drawpoints import (
     DrawpointRecord as DrawpointRecord,
     read_drawpoints_csv as read_drawpoints_csv,
+)
+from ._markers import (
+    MarkerTable as MarkerTable,
+    RecoveryTable as RecoveryTable,
+    read_markers_csv as read_markers_csv,
+    read_recoveries_csv as read_recoveries_csv,
 )
 from ._netcdf import read_netcdf as read_netcdf, write_netcdf as write_netcdf
 from ._schedule import (
@@ -39,11 +49,17 @@ __all__ = [
     "read_block_model_csv",
     "read_cave_dxf",
     "read_cave_surface_csv",
+    "read_cave_shapes",
+    "read_cave_surface_periods_csv",
     "DrawpointRecord",
     "read_drawpoints_csv",
     "DrawScheduleTable",
     "read_schedule_csv",
     "InputError",
+    "MarkerTable",
+    "RecoveryTable",
+    "read_markers_csv",
+    "read_recoveries_csv",
     "read_vti",
     "read_netcdf",
     "write_netcdf",

@@ -69,6 +69,7 @@ class FlowInputs:
     draw_control: dict | None = None
     sparse: SparseFill | None = None
     grade_gaps: tuple[str, ...] = ()
+    cave: object = None  # [cave]: jaxcave.runner._cave.CaveInputs, or None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -255,7 +256,12 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     records = tuple(io.read_drawpoints_csv(scenario.drawpoints, table))
     names = [r.name for r in records]
     plan = io.read_schedule_csv(scenario.schedule, names)
+    cave_in = None
+    if scenario.cave is not None:
+        from ._cave import build_cave
 
+        cave, cave_in = build_cave(scenario, table, cave, plan.periods)
+        granular = cave & ~sparse.air  # the cave at the start of the draw
     attributes, gaps = grade_attributes(table, grades, granular)
     coupled = None
     if scenario.coupled is not None:
@@ -329,6 +335,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         coupling=coupled,
         sparse=sparse,
         grade_gaps=gaps,
+        cave=cave_in,
     )
     if scenario.draw_control is None:
         return inputs

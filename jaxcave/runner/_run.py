@@ -116,6 +116,7 @@ class RunResult:
     coupled_timings: dict | None = None
     stress: dict | None = None
     backend: str = "jax"
+    cave: dict | None = None  # [cave] runs: jaxcave.runner._cave outputs
 
 
 def simulate_scenario(
@@ -153,6 +154,12 @@ def simulate_scenario(
     seed = sc.seed if seed is None else _count(seed, "seed", 0, SEED_MAX)
     key = jax.random.key(seed)
     t0 = time.perf_counter()
+    if inputs.cave is not None:
+        if checkpoint is not None:
+            raise ScenarioError(sc.path, "checkpoints do not cover [cave] runs yet")
+        from ._cave import simulate_cave_scenario
+
+        return simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend)
     args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
     if resume and checkpoint is None:
         raise ValueError("resume: needs a checkpoint")
@@ -522,6 +529,10 @@ def write_outputs(
     with folder.writing(DRAWPOINT_SUMMARY) as p:
         files.append(write_csv(p, summ.columns))
     fields = run_fields(result) if (sc.figures or sc.fields) else None
+    if result.cave is not None and fields is not None:
+        from ._cave import cave_fields
+
+        fields.update(cave_fields(result))
     if sc.figures:
         from ._figures import write_figures
 
@@ -568,6 +579,11 @@ def write_outputs(
                 )
         except ImportError as e:
             notes.append(f"3D fields not written: {e}")
+    if result.cave is not None:
+        from ._cave import write_cave_outputs
+
+        with folder.writing("cave_report.csv"):
+            files += write_cave_outputs(result, stage, sc.figures, sc.fields)
     if sc.coupling is not None:
         notes.append(coupling_note(sc))
     notes += input_notes(inp)
@@ -631,6 +647,10 @@ def write_outputs(
         "x64": bool(jax.config.jax_enable_x64),
         "timings_s": timing,
     }
+    if result.cave is not None:
+        from ._cave import cave_summary
+
+        summary["cave"] = cave_summary(result)
     with folder.writing(SUMMARY) as p:
         p.write_text(json.dumps(summary, indent=2) + "\n")
     return folder.commit()

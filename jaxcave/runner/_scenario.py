@@ -131,6 +131,7 @@ class Scenario:
     bearing_deg: float = 0.0
     backend: str = "jax"
     column_width_m: float | None = None
+    cave: Any = None  # [cave]: jaxcave.runner._cave.CaveScenario, or None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -144,6 +145,8 @@ class Scenario:
             files["cave_surface"] = self.cave_surface
         if self.cave_dxf is not None:
             files["cave_dxf"] = self.cave_dxf
+        if self.cave is not None:
+            files.update(self.cave.files())
         return files
 
 
@@ -185,6 +188,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
             "swell_factor",
         }
     ),
+    "cave": frozenset(),  # checked by _cave.parse_cave
 }
 _REQUIRED = ("inputs", "block_model", "flow", "dilution")
 
@@ -299,7 +303,7 @@ def load_scenario(path: str | Path) -> Scenario:
             )
         if not isinstance(value, dict):
             raise r.error(table, "expected a table ([name])", value)
-        if table == "coupling":
+        if table in ("coupling", "cave"):
             continue
         for key in value:
             if key not in _SCHEMA[table]:
@@ -331,6 +335,11 @@ def load_scenario(path: str | Path) -> Scenario:
     from ._coupling import parse_coupling
 
     coupled = parse_coupling(path, data.get("coupling"))
+    from ._cave import parse_cave
+
+    cave = parse_cave(path, data.get("cave"))
+    if cave is not None and coupled is not None:
+        raise r.error("cave", "a [cave] table cannot be combined with [coupling] yet")
     fp = r.get("drawpoints", "footprint_m", None)
     if fp is not None:
         if (
@@ -402,6 +411,7 @@ def load_scenario(path: str | Path) -> Scenario:
         backend=backend,
         column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
         **sparse,
+        cave=cave,
     )
 
 
