@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -19,7 +20,14 @@ from ..parallel._sharding import (
 from ._kernel import PeriodRecord, run_period
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import resolve_backend
-from ._state import FlowState, init_state
+from ._state import (
+    _RANK,
+    SHARED_FIELDS,
+    FlowState,
+    batch_states,
+    init_state,
+    replicate_axes,
+)
 
 __all__ = [
     "simulate",
@@ -31,13 +39,48 @@ __all__ = [
 ]
 
 _run_period_jit = eqx.filter_jit(run_period)
+_KEPT = (*SHARED_FIELDS, "dp_cells")  # never donated: they may be the caller's arrays
+
+
+def _vmapped(states, tonnes, params, keys, backend):
+    # shared parcel tables (no replicate axis) enter every replicate as one copy
+    axes = replicate_axes(states)
+    return jax.vmap(
+        lambda s, k: run_period(s, tonnes, params, key=k, backend=backend),
+        in_axes=(axes, 0),
+        out_axes=(axes, 0),
+    )(states, keys)
 
 
 @eqx.filter_jit
 def _run_period_vmap(states, tonnes, params, keys, backend="jax"):
-    return jax.vmap(lambda s, k: run_period(s, tonnes, params, key=k, backend=backend))(
-        states, keys
-    )
+    return _vmapped(states, tonnes, params, keys, backend)
+
+
+def _split(state):
+    """(donatable, kept) parts of a state or batch of states: the buffers a period
+    rewrites, and the parcel tables and drawpoint cells it only reads."""
+    spec = dataclasses.replace(state, **{n: n not in _KEPT for n in _RANK})
+    return eqx.partition(state, spec)
+
+
+@functools.partial(eqx.filter_jit, donate="all-except-first")
+def _period_donated(keep, mine):
+    # ``mine`` (donated) holds only our own buffers, so the native kernel updates
+    # the grid in place instead of copying it; the outputs rebuild the same split.
+    kept, tonnes, params, key, backend, batched = keep
+    state = eqx.combine(mine, kept)
+    if batched:
+        new, rec = _vmapped(state, tonnes, params, key, backend)
+    else:
+        new, rec = run_period(state, tonnes, params, key=key, backend=backend)
+    return _split(new)[0], rec
+
+
+def _step_donated(state, tonnes, params, key, backend, batched=False):
+    mine, kept = _split(state)
+    mine, rec = _period_donated((kept, tonnes, params, key, backend, batched), mine)
+    return eqx.combine(mine, kept), rec
 
 
 def log_capacity_for(block_model: BlockModel, schedule: np.ndarray) -> int:
@@ -89,7 +132,8 @@ def simulate(
     """
     sched = make_schedule(drawpoints, schedule)
     backend = resolve_backend(backend)
-    if state is None:
+    fresh = state is None
+    if fresh:
         state = init_state(
             block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
         )
@@ -100,10 +144,14 @@ def simulate(
         desc="flow periods",
         disable=None if progress is None else not progress,
     )
+    own = fresh
     for p in bar:
-        state, rec = _run_period_jit(
-            state, jnp.asarray(sched[p], dt), params, key=key, backend=backend
-        )
+        t = jnp.asarray(sched[p], dt)
+        if own:
+            state, rec = _step_donated(state, t, params, key, backend)
+        else:  # the caller's state: leave it intact
+            state, rec = _run_period_jit(state, t, params, key=key, backend=backend)
+        own = True
         records.append(rec)
     return state, _stack(records)
 
@@ -155,22 +203,25 @@ def simulate_ensemble(
     if R < 1:
         raise ValueError(f"keys: expected at least one replicate, got {keys.shape}")
     step, keys, R_pad = _ensemble_step(backend, mesh, keys)
-    if states is None:
+    own = states is None  # our own buffers may be donated to the next period
+    if own:
         st0 = init_state(
             block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
         )
-        states = jax.tree.map(lambda x: jnp.broadcast_to(x, (R_pad, *x.shape)), st0)
+        # the parcel tables stay one copy, shared by every replicate
+        states = batch_states(st0, R_pad)
     else:
-        lead = {x.shape[0] for x in jax.tree.leaves(states)}
+        axes = replicate_axes(states)
+        lead = {getattr(states, n).shape[0] for n in _RANK if getattr(axes, n) == 0}
         if lead != {R}:
             raise ValueError(
                 f"states: expected a leading replicate axis of {R} (one per key), "
                 f"got {sorted(lead)}"
             )
         if R_pad != R:  # padded like the keys: repeating the first replicates
-            states = jax.tree.map(lambda x: pad_batch(x, R_pad)[0], states)
+            states = _map_batched(lambda x: pad_batch(x, R_pad)[0], states)
     if step is not _run_period_vmap:
-        states = jax.tree.map(lambda x: _global_batch(x, step.sharding), states)
+        states = step.place(states)
     dt = states.parcel_density.dtype
     records = []
     for p in tqdm(
@@ -178,12 +229,27 @@ def simulate_ensemble(
         desc="flow periods",
         disable=None if progress is None else not progress,
     ):
-        states, rec = step(states, jnp.asarray(sched[p], dt), params, keys, backend)
+        t = jnp.asarray(sched[p], dt)
+        if own and step is _run_period_vmap:
+            states, rec = _step_donated(states, t, params, keys, backend, True)
+        else:
+            states, rec = step(states, t, params, keys, backend)
+        own = True
         records.append(rec)
     history = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)
     if R_pad != R:
-        states, history = jax.tree.map(lambda x: x[:R], (states, history))
+        states = _map_batched(lambda x: x[:R], states)
+        history = jax.tree.map(lambda x: x[:R], history)
     return states, history
+
+
+def _map_batched(f, states: FlowState) -> FlowState:
+    """``f`` applied to the fields of a batch of states that have a replicate axis."""
+    axes = replicate_axes(states)
+    return dataclasses.replace(
+        states,
+        **{n: f(getattr(states, n)) for n in _RANK if getattr(axes, n) == 0},
+    )
 
 
 class _ShardedPeriod:
@@ -195,25 +261,48 @@ class _ShardedPeriod:
         spec = PartitionSpec(REPLICATE_AXIS)
         self.sharding = NamedSharding(mesh, spec)
 
+        self._replicated = NamedSharding(mesh, PartitionSpec())
+
         @eqx.filter_jit
         def step(states, tonnes, params, keys, backend="jax"):
             arrays, static = eqx.partition(params, eqx.is_array)
+            axes = replicate_axes(states)
+            sspec = dataclasses.replace(
+                states,
+                **{
+                    n: (spec if getattr(axes, n) == 0 else PartitionSpec())
+                    for n in _RANK
+                },
+            )
 
             def body(st, t, arr, k):
                 prm = eqx.combine(arr, static)
-                return jax.vmap(
-                    lambda s, kk: run_period(s, t, prm, key=kk, backend=backend)
-                )(st, k)
+                return _vmapped(st, t, prm, k, backend)
 
             return jax.shard_map(
                 body,
                 mesh=mesh,
-                in_specs=(spec, PartitionSpec(), PartitionSpec(), spec),
-                out_specs=spec,
+                in_specs=(sspec, PartitionSpec(), PartitionSpec(), spec),
+                out_specs=(sspec, spec),
                 check_vma=False,
             )(states, tonnes, arrays, keys)
 
         self._step = step
+
+    def place(self, states: FlowState) -> FlowState:
+        """Batched fields split over the mesh, shared tables replicated."""
+        axes = replicate_axes(states)
+        return dataclasses.replace(
+            states,
+            **{
+                n: (
+                    _global_batch(getattr(states, n), self.sharding)
+                    if getattr(axes, n) == 0
+                    else jax.device_put(getattr(states, n), self._replicated)
+                )
+                for n in _RANK
+            },
+        )
 
     def __call__(self, states, tonnes, params, keys, backend):
         return self._step(states, tonnes, params, keys, backend)

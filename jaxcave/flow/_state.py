@@ -24,7 +24,19 @@ import numpy as np
 
 from ._model import BlockModel, Drawpoints
 
-__all__ = ["FlowState", "Geometry", "init_state", "VOID", "GAP", "AIR", "ROCK"]
+__all__ = [
+    "FlowState",
+    "Geometry",
+    "init_state",
+    "replicate",
+    "replicate_axes",
+    "batch_states",
+    "SHARED_FIELDS",
+    "VOID",
+    "GAP",
+    "AIR",
+    "ROCK",
+]
 
 # Negative grid codes; markers are >= 0.
 VOID = -1  # a void in flight
@@ -106,6 +118,9 @@ class FlowState(eqx.Module):
     log_period: jax.Array  # int32 (L,)
     log_count: jax.Array  # int32 (): cells extracted so far
     period: jax.Array  # int32 (): index of the next period
+    # Running sum, over every random choice of the rule, of d/dn and d/dm of
+    # log p(chosen) (Eq. 4): the score of the run's likelihood in (n, m).
+    score: jax.Array  # float (2,)
     geometry: Geometry = eqx.field(static=True)
 
 
@@ -184,5 +199,75 @@ def init_state(
         log_period=jnp.full((L,), -1, jnp.int32),
         log_count=jnp.zeros((), jnp.int32),
         period=jnp.zeros((), jnp.int32),
+        score=jnp.zeros((2,), dt),
         geometry=geo,
     )
+
+
+# Rank of each array field of one replicate. A batch of states (an ensemble) has a
+# leading replicate axis on the fields that change per replicate; the parcel tables
+# that every replicate shares (SHARED_FIELDS) keep one copy, without that axis, unless
+# they differ per replicate (e.g. d50 after fragmentation).
+_RANK = dict(
+    grid=1,
+    parcel_material=1,
+    parcel_density=1,
+    parcel_d50=1,
+    parcel_attributes=2,
+    parcel_last_moved=1,
+    parcel_distance=1,
+    slot_pos=1,
+    slot_birth=1,
+    slot_active=1,
+    dp_cells=2,
+    owed=1,
+    emit_count=1,
+    ref_tonnes=1,
+    log_marker=1,
+    log_drawpoint=1,
+    log_period=1,
+    log_count=0,
+    period=0,
+    score=1,
+)
+SHARED_FIELDS = ("parcel_material", "parcel_density", "parcel_d50", "parcel_attributes")
+
+
+def replicate_axes(states: FlowState) -> FlowState:
+    """``vmap`` axes of a batch of states: 0 on the fields with a replicate axis,
+    None on the shared ones (a :class:`FlowState` of axes, for ``in_axes``)."""
+    return dataclasses.replace(
+        states,
+        **{
+            name: (0 if jnp.ndim(getattr(states, name)) > r else None)
+            for name, r in _RANK.items()
+        },
+    )
+
+
+def replicate(states: FlowState, r: int) -> FlowState:
+    """Replicate ``r`` of a batch of states (an ensemble's result): the fields with
+    a replicate axis are indexed, the shared parcel tables are kept."""
+    spec = replicate_axes(states)
+    return dataclasses.replace(
+        states,
+        **{
+            name: (getattr(states, name)[r] if getattr(spec, name) == 0 else
+                   getattr(states, name))
+            for name in _RANK
+        },
+    )  # fmt: skip
+
+
+def batch_states(state: FlowState, n: int) -> FlowState:
+    """``n`` replicates of one state: per-replicate fields broadcast to a leading
+    axis of ``n``, the shared parcel tables kept as one copy."""
+    return dataclasses.replace(
+        state,
+        **{
+            name: (getattr(state, name) if name in SHARED_FIELDS else
+                   jnp.broadcast_to(getattr(state, name),
+                                    (n, *jnp.shape(getattr(state, name)))))
+            for name in _RANK
+        },
+    )  # fmt: skip

@@ -1,0 +1,538 @@
+// Native CPU kernel of the void-diffusion rule (thesis Paper 5, Eqs. 2-4), an XLA
+// typed-FFI custom call (jax.ffi) built as a Python extension module at install.
+//
+// One draw period of jaxcave.flow.run_period(backend="native") on the FlowState
+// arrays themselves: the padded flat (z, y, x) int32 grid of parcel markers and
+// codes (VOID -1, GAP -2, AIR -3, ROCK -4), the per-parcel last-moved period and
+// distance, the void slots, the extraction log. The rule is the JAX kernel's
+// (jaxcave/flow/_kernel.py): a void at level k moves to one of the 9 cells at k+1
+// with probability d_i^-n d50_i^-m over the granular candidates (Eq. 4), only if the
+// voids and gaps in its 3x3x2 neighbourhood number at least the threshold (Eqs. 2-3);
+// with no granular candidate it leaves as air under air (the surface subsides),
+// waits if a void in flight is above, else settles as an air gap.
+// Order (sequential): drawpoints in turn draw one cell each (footprint cells in
+// turn); each new void is carried to the top before the next draw; voids blocked by
+// the threshold wait in their slot and are retried, oldest first, after every round
+// of draws until nothing changes.
+//
+// Why this layout (docs/performance.md): a move is bound by memory latency (the level
+// above is a plane, ~120 KB, away), so the working grid is the 4-byte marker grid
+// itself, updated in place (the outputs alias the inputs), and the per-parcel
+// records (distance, last moved) are written by marker: markers are z-fastest, so
+// the parcels a void meets on its way up are nearly consecutive in those tables.
+// d50 enters through a per-worker table of (ln d50, d50^-m) filled at first touch.
+//
+// Batches (vmap): every argument has either no leading axis or one leading axis of
+// size B or 1 (1 = shared by all replicates, e.g. the parcel tables); the B
+// replicates run on a pool of threads (JAXCAVE_FLOW_THREADS, default all cores).
+//
+// Randomness: xoshiro256** seeded by splitmix64 from the 64-bit seed the Python side
+// derives from the JAX key per period, so a key reproduces a run.
+//
+// Score (FlowState.score): per random choice, d/dn and d/dm of log p(chosen), summed
+// in double precision (see _native.py).
+
+#include <Python.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+constexpr int32_t kVoid = -1, kGap = -2, kAir = -3;
+constexpr int kAbi = 2;
+
+// ---- random numbers -------------------------------------------------------------
+struct Rng {
+  uint64_t s[4];
+  static uint64_t splitmix(uint64_t* x) {
+    uint64_t z = (*x += 0x9E3779B97F4A7C15ULL);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
+    return z ^ (z >> 31);
+  }
+  explicit Rng(uint64_t seed) {
+    for (auto& x : s) x = splitmix(&seed);
+  }
+  static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+  uint64_t next() {
+    const uint64_t res = rotl(s[1] * 5, 7) * 9, t = s[1] << 17;
+    s[2] ^= s[0];
+    s[3] ^= s[1];
+    s[1] ^= s[2];
+    s[0] ^= s[3];
+    s[2] ^= t;
+    s[3] = rotl(s[3], 45);
+    return res;
+  }
+  double uniform() { return (double)(next() >> 11) * (1.0 / 9007199254740992.0); }
+};
+
+// ---- arguments --------------------------------------------------------------------
+// Inputs 0..kMut-1 are modified (output i aliases input i); the rest are read only.
+enum Arg {
+  A_GRID, A_LM, A_DIST, A_SPOS, A_SBIRTH, A_SACT, A_EMIT, A_OWED, A_REF, A_LMK,
+  A_LDP, A_LPER, A_LCOUNT, A_SCORE, kMut,
+  A_PMAT = kMut, A_PDENS, A_PD50, A_PATTR, A_DPC, A_PERIOD, A_SEED, A_NM, kArgs
+};
+enum Ret { O_TONNES = kMut, O_BYMAT, O_CELLS, O_D50, O_ATTR, O_COUNTERS, kRets };
+constexpr int kArgRank[kArgs] = {1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1,
+                                 1, 0, 1, 1, 1, 1, 2, 2, 0, 1, 1};
+constexpr int kRetRank[kRets] = {1, 1, 1, 1, 1, 1, 1, 1, 1, 1,
+                                 1, 1, 0, 1, 1, 2, 1, 1, 2, 1};
+
+struct View {  // one argument: base pointer, bytes per replicate, batch count
+  char* p;
+  size_t bytes;
+  int64_t count;
+  ffi::DataType type;
+  std::vector<int64_t> dims;  // base dims (no batch axis)
+  template <class T>
+  T* at(int64_t r) const {
+    return reinterpret_cast<T*>(p + (count == 1 ? 0 : r) * bytes);
+  }
+};
+
+View make_view(void* data, ffi::DataType type, ffi::Span<const int64_t> d, int rank) {
+  View v{static_cast<char*>(data), 0, 1, type, {}};
+  const int lead = (int)d.size() - rank;
+  for (int i = 0; i < lead; i++) v.count *= d[i];
+  size_t n = 1;
+  for (int i = lead; i < (int)d.size(); i++) {
+    v.dims.push_back(d[i]);
+    n *= (size_t)d[i];
+  }
+  v.bytes = n * ffi::ByteWidth(type);
+  return v;
+}
+
+struct Tab {  // per parcel, filled at first touch: ln d50 and d50^-m (NaN = not yet)
+  float lnd, w;
+};
+
+struct Problem {  // sizes shared by every replicate of a call
+  int64_t sx, sy, sz, size, N, A, M, D, F, R, L;
+  int thr;
+  double cs;
+};
+
+// ---- one replicate -----------------------------------------------------------------
+template <class Rp, class Rd>
+struct Replicate {
+  const Problem& P;
+  int32_t* grid;
+  int32_t* lm;
+  Rd* dist;
+  int32_t* spos;
+  int32_t* sbirth;
+  bool* sact;
+  int32_t* emit;
+  Rp* owed;
+  Rp* ref;
+  int32_t *lmk, *ldp, *lper, *lcount;
+  Rp* score;
+  const int32_t* pmat;
+  const Rp* pdens;
+  const Rp* pd50;
+  const Rp* pattr;
+  const int32_t* dpc;
+  int32_t period;
+  uint64_t seed;
+  double n, m;
+  Rp *tonnes, *bymat, *d50sum, *attrsum;
+  int32_t *cells, *counters;
+  Tab* tab;
+
+  int up[9], nb[18];
+  double wd[9], lnd9[9];
+  Rd step[9];
+  int64_t plane2 = 0, moves = 0;
+  double sc_n = 0.0, sc_m = 0.0;
+
+  inline const Tab& table(int32_t mk) {
+    Tab& t = tab[mk];
+    if (__builtin_expect(t.lnd != t.lnd, 0)) {
+      const double l = std::log((double)pd50[mk]);
+      t.lnd = (float)l;
+      t.w = m != 0.0 ? (float)std::exp(-m * l) : 1.0f;
+    }
+    return t;
+  }
+
+  // Carry the void of slot s up until it leaves, settles, or must wait.
+  // Returns true if anything changed.
+  bool carry(Rng& rng, int64_t s) {
+    int64_t v = spos[s];
+    bool changed = false;
+    for (;;) {
+      // the level two above is a plane away: start its three rows now
+      const int32_t* ahead = grid + v + plane2;
+      __builtin_prefetch(ahead + up[1], 0, 0);
+      __builtin_prefetch(ahead + up[4], 0, 0);
+      __builtin_prefetch(ahead + up[7], 0, 0);
+      int32_t mk[9];
+      double w[9], lnd[9], tot = 0.0;
+      int nc = 0;
+      for (int r = 0; r < 9; r++) {
+        const int32_t x = grid[v + up[r]];
+        mk[r] = x;
+        if (x >= 0) {
+          const Tab& t = table(x);
+          w[r] = wd[r] * (double)t.w;
+          lnd[r] = (double)t.lnd;
+          nc++;
+        } else {
+          w[r] = 0.0;
+          lnd[r] = 0.0;
+        }
+        tot += w[r];
+      }
+      if (!(tot > 0.0)) {
+        bool retire = false;
+        if (mk[4] == kAir) {
+          grid[v] = kAir;  // the free surface subsides
+          retire = true;
+        } else {
+          bool void_above = false;
+          for (int r = 0; r < 9; r++) void_above |= (mk[r] == kVoid);
+          if (!void_above) {
+            grid[v] = kGap;
+            retire = true;
+          }
+        }
+        if (retire) {
+          sact[s] = false;
+          changed = true;
+        }
+        break;
+      }
+      if (P.thr > 1) {
+        int cnt = 0;
+        for (int r = 0; r < 18; r++) {
+          const int32_t x = grid[v + nb[r]];
+          cnt += (x == kVoid) | (x == kGap);
+        }
+        if (cnt < P.thr) break;
+      }
+      const double u = rng.uniform() * tot;
+      int j = 0, last = 0;
+      double acc = 0.0;
+      for (j = 0; j < 9; j++) {
+        if (w[j] > 0.0) {
+          last = j;
+          acc += w[j];
+          if (acc > u) break;
+        }
+      }
+      if (j == 9) j = last;  // round-off put u on the total
+      if (nc > 1) {  // d log p_j / d(n, m); a single candidate contributes 0
+        double en = 0.0, em = 0.0;
+        for (int r = 0; r < 9; r++) {
+          en += w[r] * lnd9[r];
+          em += w[r] * lnd[r];
+        }
+        sc_n += en / tot - lnd9[j];
+        sc_m += em / tot - lnd[j];
+      }
+      const int32_t x = mk[j];
+      const int64_t src = v + up[j];
+      grid[v] = x;
+      dist[x] += step[j];
+      lm[x] = period;
+      v = src;
+      grid[v] = kVoid;
+      moves++;
+      changed = true;
+    }
+    spos[s] = (int32_t)v;
+    return changed;
+  }
+
+  void run() {
+    const int64_t sx = P.sx, sy = P.sy, D = P.D, F = P.F, R = P.R, L = P.L;
+    const int64_t M = P.M, A = P.A, N = P.N, V = D * R;
+    const Rp cs3 = (Rp)(P.cs * P.cs * P.cs / 1000.0);
+    for (int dy = -1, r = 0; dy <= 1; dy++)
+      for (int dx = -1; dx <= 1; dx++, r++) {
+        const double d = std::sqrt(1.0 + dx * dx + dy * dy);  // cells: cs cancels
+        up[r] = (int)(sx * sy + dy * sx + dx);
+        nb[r] = (int)(dy * sx + dx);
+        nb[9 + r] = up[r];
+        wd[r] = std::exp(-n * std::log(d));
+        lnd9[r] = std::log(d);
+        step[r] = (Rd)(d * P.cs);
+      }
+    plane2 = 2 * sx * sy;
+    Rng rng(seed);
+    std::memset(tonnes, 0, sizeof(Rp) * D);
+    std::memset(bymat, 0, sizeof(Rp) * D * M);
+    std::memset(cells, 0, sizeof(int32_t) * D);
+    std::memset(d50sum, 0, sizeof(Rp) * D);
+    std::memset(attrsum, 0, sizeof(Rp) * D * A);
+
+    struct Pend {
+      int64_t slot, birth;
+    };
+    std::vector<Pend> pend;
+    pend.reserve((size_t)V);
+    for (int64_t s = 0; s < V; s++)
+      if (sact[s]) pend.push_back({s, sbirth[s]});
+    std::sort(pend.begin(), pend.end(),
+              [](const Pend& a, const Pend& b) { return a.birth < b.birth; });
+
+    int64_t rounds = 0;
+    for (;;) {
+      bool progress = false;
+      // a round of draws: each drawpoint owing at least half a cell draws one
+      for (int64_t d = 0; d < D; d++) {
+        const int64_t e = emit[d];
+        int64_t cell = -1;
+        for (int64_t f = 0; f < F; f++) {
+          const int64_t x = dpc[d * F + (e + f) % F];
+          if (x >= 0 && grid[x] >= 0) {
+            cell = x;
+            break;
+          }
+        }
+        if (cell < 0) continue;
+        const int32_t mk = grid[cell];
+        const Rp t = pdens[mk] * cs3;
+        ref[d] = t;
+        const int64_t s = d * R + e % R;
+        if (sact[s] || !(owed[d] >= (Rp)0.5 * t)) continue;
+        owed[d] -= t;
+        tonnes[d] += t;
+        bymat[d * M + pmat[mk]] += t;
+        cells[d] += 1;
+        d50sum[d] += t * pd50[mk];
+        for (int64_t a = 0; a < A; a++) attrsum[d * A + a] += t * pattr[a * N + mk];
+        const int32_t lc = *lcount;
+        if (lc < L) {
+          lmk[lc] = mk;
+          ldp[lc] = (int32_t)d;
+          lper[lc] = period;
+        }
+        *lcount = lc + 1;
+        grid[cell] = kVoid;
+        spos[s] = (int32_t)cell;
+        sbirth[s] = lc;
+        sact[s] = true;
+        emit[d] = (int32_t)(e + 1);
+        progress = true;
+        carry(rng, s);
+        if (sact[s]) pend.push_back({s, lc});
+      }
+      // voids that wait (threshold, void above): retry, oldest first, to a fixpoint
+      for (bool changed = !pend.empty(); changed;) {
+        changed = false;
+        size_t k = 0;
+        for (size_t i = 0; i < pend.size(); i++) {
+          const int64_t s = pend[i].slot;
+          changed |= carry(rng, s);
+          if (sact[s]) pend[k++] = pend[i];
+        }
+        pend.resize(k);
+        progress |= changed;
+      }
+      rounds++;
+      if (!progress) break;
+    }
+    score[0] = (Rp)((double)score[0] + sc_n);
+    score[1] = (Rp)((double)score[1] + sc_m);
+    counters[0] = (int32_t)std::min<int64_t>(rounds, INT32_MAX);
+    counters[1] = (int32_t)std::min<int64_t>(moves, INT32_MAX);
+  }
+};
+
+// d50 tables of the workers, kept between calls (a pool: concurrent calls take
+// their own).
+std::mutex g_tab_mu;
+std::vector<std::vector<Tab>> g_tabs;
+
+int n_threads(int64_t batch) {
+  int n = (int)std::thread::hardware_concurrency();
+  if (const char* e = std::getenv("JAXCAVE_FLOW_THREADS")) {
+    const int k = std::atoi(e);
+    if (k > 0) n = k;
+  }
+  return (int)std::max<int64_t>(1, std::min<int64_t>(n, batch));
+}
+
+template <class Rp, class Rd>
+ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>& out,
+                     int64_t B) {
+  // Outputs alias the modified inputs when XLA could donate them; otherwise copy.
+  for (int i = 0; i < kMut; i++)
+    if (out[i].p != in[i].p)
+      for (int64_t r = 0; r < B; r++)
+        std::memcpy(out[i].at<char>(r), in[i].at<char>(r), in[i].bytes);
+  const int nt = n_threads(B);
+  std::vector<std::vector<Tab>> tabs;
+  {
+    std::lock_guard<std::mutex> lock(g_tab_mu);
+    while ((int)tabs.size() < nt && !g_tabs.empty()) {
+      tabs.push_back(std::move(g_tabs.back()));
+      g_tabs.pop_back();
+    }
+  }
+  tabs.resize(nt);
+  for (auto& t : tabs)
+    if ((int64_t)t.size() != P.N) {
+      std::vector<Tab>().swap(t);
+      try {
+        t.resize((size_t)P.N);
+      } catch (const std::bad_alloc&) {
+        return ffi::Error(ffi::ErrorCode::kResourceExhausted,
+                          "native flow kernel: out of memory for the d50 table");
+      }
+    }
+  std::atomic<int64_t> next{0};
+  auto worker = [&](int t) {
+    Tab* tab = tabs[t].data();
+    for (int64_t r; (r = next.fetch_add(1)) < B;) {
+      std::memset(tab, 0xFF, sizeof(Tab) * (size_t)P.N);  // all NaN: not yet filled
+      const uint32_t* sd = in[A_SEED].at<uint32_t>(r);
+      const Rp* nm = in[A_NM].at<Rp>(r);
+      Replicate<Rp, Rd> rep{P,
+                            out[A_GRID].at<int32_t>(r),
+                            out[A_LM].at<int32_t>(r),
+                            out[A_DIST].at<Rd>(r),
+                            out[A_SPOS].at<int32_t>(r),
+                            out[A_SBIRTH].at<int32_t>(r),
+                            out[A_SACT].at<bool>(r),
+                            out[A_EMIT].at<int32_t>(r),
+                            out[A_OWED].at<Rp>(r),
+                            out[A_REF].at<Rp>(r),
+                            out[A_LMK].at<int32_t>(r),
+                            out[A_LDP].at<int32_t>(r),
+                            out[A_LPER].at<int32_t>(r),
+                            out[A_LCOUNT].at<int32_t>(r),
+                            out[A_SCORE].at<Rp>(r),
+                            in[A_PMAT].at<int32_t>(r),
+                            in[A_PDENS].at<Rp>(r),
+                            in[A_PD50].at<Rp>(r),
+                            in[A_PATTR].at<Rp>(r),
+                            in[A_DPC].at<int32_t>(r),
+                            *in[A_PERIOD].at<int32_t>(r),
+                            ((uint64_t)sd[0] << 32) | (uint64_t)sd[1],
+                            (double)nm[0],
+                            (double)nm[1],
+                            out[O_TONNES].at<Rp>(r),
+                            out[O_BYMAT].at<Rp>(r),
+                            out[O_D50].at<Rp>(r),
+                            out[O_ATTR].at<Rp>(r),
+                            out[O_CELLS].at<int32_t>(r),
+                            out[O_COUNTERS].at<int32_t>(r),
+                            tab};
+      rep.run();
+    }
+  };
+  if (nt == 1) {
+    worker(0);
+  } else {
+    std::vector<std::thread> pool;
+    for (int t = 1; t < nt; t++) pool.emplace_back(worker, t);
+    worker(0);
+    for (auto& th : pool) th.join();
+  }
+  {
+    std::lock_guard<std::mutex> lock(g_tab_mu);
+    for (auto& t : tabs) g_tabs.push_back(std::move(t));
+    while (g_tabs.size() > 2 * std::thread::hardware_concurrency()) g_tabs.pop_back();
+  }
+  return ffi::Error::Success();
+}
+
+ffi::Error FlowPeriodImpl(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t sx,
+                          int64_t sy, int64_t sz, int64_t threshold, double cell_size) {
+  if (args.size() != kArgs || rets.size() != kRets)
+    return ffi::Error::InvalidArgument("native flow kernel: wrong number of operands");
+  std::vector<View> in, out;
+  for (int i = 0; i < kArgs; i++) {
+    auto b = args.get<ffi::AnyBuffer>(i);
+    if (!b.has_value()) return b.error();
+    const int lead = (int)b->dimensions().size() - kArgRank[i];
+    if (lead < 0 || lead > 1)
+      return ffi::Error::InvalidArgument("native flow kernel: operand " +
+                                         std::to_string(i) + " has a wrong rank");
+    in.push_back(make_view(b->untyped_data(), b->element_type(), b->dimensions(),
+                           kArgRank[i]));
+  }
+  for (int i = 0; i < kRets; i++) {
+    auto b = rets.get<ffi::AnyBuffer>(i);
+    if (!b.has_value()) return b.error();
+    out.push_back(make_view((*b)->untyped_data(), (*b)->element_type(),
+                            (*b)->dimensions(), kRetRank[i]));
+  }
+  const int64_t B = out[A_GRID].count;
+  for (int i = 0; i < kArgs; i++)
+    if (in[i].count != 1 && in[i].count != B)
+      return ffi::Error::InvalidArgument("native flow kernel: batch sizes differ");
+  Problem P;
+  P.sx = sx;
+  P.sy = sy;
+  P.sz = sz;
+  P.size = sx * sy * sz;
+  P.N = in[A_PMAT].dims[0];
+  P.A = in[A_PATTR].dims[0];
+  P.M = out[O_BYMAT].dims[1];
+  P.D = in[A_DPC].dims[0];
+  P.F = in[A_DPC].dims[1];
+  P.R = in[A_SPOS].dims[0] / std::max<int64_t>(1, P.D);
+  P.L = in[A_LMK].dims[0];
+  P.thr = (int)threshold;
+  P.cs = cell_size;
+  if (in[A_GRID].dims[0] != P.size)
+    return ffi::Error::InvalidArgument("native flow kernel: grid size mismatch");
+  const ffi::DataType rp = in[A_PDENS].type, rd = in[A_DIST].type;
+  for (int i : {A_OWED, A_REF, A_SCORE, A_PD50, A_PATTR, A_NM})
+    if (in[i].type != rp)
+      return ffi::Error::InvalidArgument("native flow kernel: mixed float types");
+  using T = ffi::DataType;
+  if (rp == T::F64 && rd == T::F64) return run_batch<double, double>(P, in, out, B);
+  if (rp == T::F64 && rd == T::F32) return run_batch<double, float>(P, in, out, B);
+  if (rp == T::F32 && rd == T::F32) return run_batch<float, float>(P, in, out, B);
+  if (rp == T::F32 && rd == T::F64) return run_batch<float, double>(P, in, out, B);
+  return ffi::Error::InvalidArgument("native flow kernel: float32 or float64 only");
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxcaveFlowPeriod, FlowPeriodImpl,
+                              ffi::Ffi::Bind()
+                                  .RemainingArgs()
+                                  .RemainingRets()
+                                  .Attr<int64_t>("sx")
+                                  .Attr<int64_t>("sy")
+                                  .Attr<int64_t>("sz")
+                                  .Attr<int64_t>("threshold")
+                                  .Attr<double>("cell_size"));
+
+// ---- the Python module: hands the handler to jax.ffi.register_ffi_target ----------
+static PyObject* py_flow_period(PyObject*, PyObject*) {
+  return PyCapsule_New(reinterpret_cast<void*>(JaxcaveFlowPeriod), nullptr, nullptr);
+}
+static PyObject* py_abi(PyObject*, PyObject*) { return PyLong_FromLong(kAbi); }
+
+static PyMethodDef kMethods[] = {
+    {"flow_period", py_flow_period, METH_NOARGS,
+     "The XLA FFI handler of one flow period (a PyCapsule)."},
+    {"abi_version", py_abi, METH_NOARGS, "Version of the operand layout."},
+    {nullptr, nullptr, 0, nullptr}};
+
+static PyModuleDef kModule = {PyModuleDef_HEAD_INIT, "_flow_ffi",
+                              "Native flow kernel (XLA FFI handler).", -1, kMethods};
+
+PyMODINIT_FUNC PyInit__flow_ffi(void) { return PyModule_Create(&kModule); }
