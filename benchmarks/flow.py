@@ -1,24 +1,35 @@
-"""Speed of the gravity-flow automaton against a sequential compiled C loop.
+"""Speed and memory of the gravity-flow automaton against a sequential compiled C loop.
 
-python benchmarks/flow.py            # mine scale: 145 x 205 x 400, 107 drawpoints,
-                                     # >= 1,000,000 cells drawn (several minutes)
-python benchmarks/flow.py --small    # 60 x 60 x 120, 9 drawpoints (quick)
+python benchmarks/flow.py            # mine grid 145 x 205 x 400, 107 drawpoints,
+                                     # n = 4, m = 0, threshold 1: 200 k cells, one
+                                     # replicate; 32 x 20 k cells ensemble; memory
+python benchmarks/flow.py --full     # + the 1 M cell row and the JAX ensemble
+python benchmarks/flow.py --small    # 60 x 60 x 120, 9 drawpoints (quick check)
+python benchmarks/flow.py --json out.json   # also write every row as JSON
 
-Prints compile and run time separately, void moves per second, vmapped ensembles
-of 8 and 32 on a smaller grid, and the ratio to the C loop (benchmarks/flow_baseline.c,
-compiled with cc -O3 into benchmarks/_build/) run in the same process, for the JAX
-kernel and the native backend (backend="native"; its one-off C build is timed
-separately, its "compile" column is the jit trace). Each of our runs is bracketed by
-C runs and its ratio uses their mean rate (the load of a shared machine drifts).
-float32.
+Every ratio is taken within this process: each of our runs is bracketed by runs of
+the C loop (benchmarks/flow_baseline.c, cc -O3 -march=native, built into
+benchmarks/_build/) on the same work, and divided by their mean rate (the load of a
+shared machine drifts). Rates are void moves per second; compile (trace + XLA) time
+is reported apart from run time. The ensemble row compares the replicate throughput
+of one batched call (backend="native": replicates on threads, JAXCAVE_FLOW_THREADS
+= 1, 2, all cores) with R sequential C runs. Memory rows run each case in a fresh
+child process and report its peak resident memory minus that of the same process
+before the run (the block model and jax loaded), per replicate, and as a multiple of
+the int32 grid. float32 (JAX's default).
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import json
+import os
 import pathlib
+import platform
+import resource
 import subprocess
+import sys
 import time
 
 import jax
@@ -26,82 +37,49 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcave import flow
-from jaxcave.flow._simulate import _run_period_jit, _run_period_vmap
+from jaxcave.flow._simulate import _run_period_jit, _run_period_vmap, _step_donated
+from jaxcave.flow._state import batch_states
 
 HERE = pathlib.Path(__file__).resolve().parent
+MINE = dict(shape=(145, 205, 400), n_dp=107)
+SMALL = dict(shape=(60, 60, 120), n_dp=9)
 
 
 def build_c():
     out = HERE / "_build"
-    out.mkdir(exist_ok=True)
+    out.mkdir(exist_ok=True, mode=0o700)
     so = out / "flow_baseline.so"
     src = HERE / "flow_baseline.c"
     if not so.exists() or so.stat().st_mtime < src.stat().st_mtime:
-        subprocess.run(
-            [
-                "cc",
-                "-O3",
-                "-march=native",
-                "-shared",
-                "-fPIC",
-                str(src),
-                "-o",
-                str(so),
-                "-lm",
-            ],
-            check=True,
-        )
+        cmd = ["cc", "-O3", "-march=native", "-shared", "-fPIC", str(src)]
+        subprocess.run([*cmd, "-o", str(so), "-lm"], check=True)
     lib = ctypes.CDLL(str(so))
     lib.flow_draw.restype = ctypes.c_longlong
     return lib
 
 
-def scenario(nx, ny, nz, n_dp, two_material):
+def scenario(shape, n_dp):
+    nx, ny, nz = shape
     mat = np.zeros((nx, ny, nz), np.int32)
     d50 = np.full(mat.shape, 0.7, np.float32)
-    if two_material:  # fine diluent (shale-like, d50 0.1 m) in the top half
-        mat[:, :, nz // 2 :] = 1
-        d50[:, :, nz // 2 :] = 0.1
     bm = flow.BlockModel(mat, 2700.0, d50, cell_size=2.0, n_materials=2)
     gx = int(np.ceil(np.sqrt(n_dp * nx / ny)))
     gy = int(np.ceil(n_dp / gx))
     xs = np.linspace(6, nx - 7, gx).round().astype(int)
     ys = np.linspace(6, ny - 7, gy).round().astype(int)
     cells = [(int(x), int(y), 0) for x in xs for y in ys][:n_dp]
-    dps = flow.Drawpoints([f"DP{i:03d}" for i in range(n_dp)], cells)
-    return bm, dps
+    return bm, flow.Drawpoints([f"DP{i:03d}" for i in range(n_dp)], cells)
 
 
-def run_jax(bm, dps, params, cells_per_dp, periods, backend="jax"):
-    t_cell = float(bm.cell_tonnes[0, 0, 0])
-    per = cells_per_dp // periods
-    st = flow.init_state(bm, dps, log_capacity=len(dps) * per * periods + 8)
-    tonnes = jnp.full((len(dps),), per * t_cell, jnp.float32)
-    key = jax.random.key(0)
-    t0 = time.perf_counter()
-    compiled = _run_period_jit.lower(
-        st, tonnes, params, key=key, backend=backend
-    ).compile()
-    t_compile = time.perf_counter() - t0
-    moves = cells = 0
-    t0 = time.perf_counter()
-    for _ in range(periods):
-        st, rec = compiled(st, tonnes, params, key=key, backend=backend)
-        moves += int(rec.moves)
-        cells += int(rec.cells.sum())
-    t_run = time.perf_counter() - t0
-    return t_compile, t_run, moves, cells
+PARAMS = dict(n=4.0, m=0.0)
 
 
-def run_c(lib, bm, dps, params, cells_per_dp):
-    st = flow.init_state(bm, dps, log_capacity=8)
-    grid = np.array(st.grid, np.int32)
-    # d50^-m per parcel, precomputed: the loop then reads one table (as ours does)
-    d50 = np.array(st.parcel_d50, np.float64) ** (-float(params.m))
-    d50 = d50.astype(np.float32)
-    dp = np.array(st.dp_cells[:, 0], np.int32)
+def run_c(lib, st0, cells_per_dp, seed=12345):
+    g = st0.geometry
+    grid = np.array(st0.grid, np.int32)
+    d50 = (np.array(st0.parcel_d50, np.float64) ** (-PARAMS["m"])).astype(np.float32)
+    dp = np.array(st0.dp_cells[:, 0], np.int32)
     drawn = ctypes.c_int64(0)
-    g = st.geometry
     t0 = time.perf_counter()
     moves = lib.flow_draw(
         grid.ctypes.data_as(ctypes.c_void_p),
@@ -109,108 +87,207 @@ def run_c(lib, bm, dps, params, cells_per_dp):
         g.sx,
         g.sy,
         dp.ctypes.data_as(ctypes.c_void_p),
-        len(dps),
+        g.n_drawpoints,
         cells_per_dp,
-        ctypes.c_double(float(params.n)),
-        ctypes.c_double(float(params.m)),
-        ctypes.c_uint64(12345),
+        ctypes.c_double(PARAMS["n"]),
+        ctypes.c_double(PARAMS["m"]),
+        ctypes.c_uint64(seed),
         ctypes.byref(drawn),
     )
-    return time.perf_counter() - t0, moves, drawn.value
+    return dict(run_s=time.perf_counter() - t0, moves=int(moves), cells=drawn.value)
+
+
+def run_one(bm, dps, cells_per_dp, backend, periods=1):
+    """One replicate, ``periods`` periods of the same tonnes, as simulate() runs it
+    (the state donated from the second period on)."""
+    p = flow.FlowParams(**PARAMS)
+    t_cell = float(bm.cell_tonnes[0, 0, 0])
+    per = cells_per_dp // periods
+    st = flow.init_state(bm, dps, log_capacity=len(dps) * per * periods + 8)
+    tonnes = jnp.full((len(dps),), per * t_cell, jnp.float32)
+    key = jax.random.key(0)
+    t0 = time.perf_counter()
+    _run_period_jit.lower(st, tonnes, p, key=key, backend=backend).compile()
+    t_compile = time.perf_counter() - t0
+    moves = cells = 0
+    t0 = time.perf_counter()
+    for i in range(periods):
+        if i == 0:
+            st, rec = _run_period_jit(st, tonnes, p, key=key, backend=backend)
+        else:
+            st, rec = _step_donated(st, tonnes, p, key, backend)
+        moves += int(rec.moves)
+        cells += int(rec.cells.sum())
+    return dict(
+        compile_s=t_compile, run_s=time.perf_counter() - t0, moves=moves, cells=cells
+    )
+
+
+def run_ensemble(bm, dps, cells_per_dp, R, backend):
+    p = flow.FlowParams(**PARAMS)
+    t_cell = float(bm.cell_tonnes[0, 0, 0])
+    st0 = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
+    states = batch_states(st0, R)
+    tonnes = jnp.full((len(dps),), cells_per_dp * t_cell, jnp.float32)
+    keys = jax.random.split(jax.random.key(1), R)
+    t0 = time.perf_counter()
+    comp = _run_period_vmap.lower(states, tonnes, p, keys, backend).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _, rec = comp(states, tonnes, p, keys, backend)
+    moves = int(rec.moves.sum())
+    return dict(
+        compile_s=t_compile,
+        run_s=time.perf_counter() - t0,
+        moves=moves,
+        cells=int(rec.cells.sum()),
+    )
+
+
+def bracketed(lib, st0, cells_per_dp, fn, c_before, reps=1):
+    """Run ``fn``, then the C loop; the ratio is to the mean C rate around it."""
+    res = fn()
+    c_after = run_c(lib, st0, cells_per_dp)
+    c_rate = 0.5 * (
+        c_before["moves"] / c_before["run_s"] + c_after["moves"] / c_after["run_s"]
+    )
+    res["rate"] = res["moves"] / res["run_s"]
+    res["vs_c"] = res["rate"] / c_rate / reps
+    return res, c_after
+
+
+def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
+    """Peak RSS (bytes) of a fresh process running one case, minus its RSS before."""
+    code = (
+        "import sys, resource, json; sys.argv = ['x'];"
+        "import benchmarks.flow as b; import jax, jax.numpy as jnp;"
+        f"bm, dps = b.scenario({tuple(shape)!r}, {n_dp});"
+        "from jaxcave import flow; flow.native_available();"
+        "import gc; gc.collect();"
+        "r0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
+        + (
+            f"b.run_one(bm, dps, {cells_per_dp}, {backend!r}, periods=2)"
+            if case == "one"
+            else f"b.run_ensemble(bm, dps, {cells_per_dp}, {R}, {backend!r})"
+        )
+        + ";r1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
+        "print(json.dumps([r0 * 1024, r1 * 1024]))"
+    )
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent))
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env
+    )
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-2000:])
+    r0, r1 = json.loads(out.stdout.strip().splitlines()[-1])
+    return r1 - r0
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--small", action="store_true")
-    ap.add_argument(
-        "--size", type=int, nargs=3, default=None, metavar=("NX", "NY", "NZ")
-    )
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--full", action="store_true", help="add the 1 M cell row")
+    ap.add_argument("--small", action="store_true", help="a small grid (quick)")
+    ap.add_argument("--json", type=pathlib.Path, help="write the rows to this file")
+    ap.add_argument("--repeat", type=int, default=1, help="repeat each row")
+    ap.add_argument("--no-jax", action="store_true", help="skip the JAX kernel")
     args = ap.parse_args()
-    if args.small:
-        shape, n_dp, cells_per_dp, periods = (60, 60, 120), 9, 600, 2
-        eshape, en_dp, ecells = (30, 30, 60), 4, 100
-    else:
-        shape, n_dp, cells_per_dp, periods = (145, 205, 400), 107, 9346, 4
-        eshape, en_dp, ecells = (40, 40, 100), 9, 400
-    if args.size:
-        shape = tuple(args.size)
+    sc = SMALL if args.small else MINE
+    one_cells = [600] if args.small else [1870] + ([9346] if args.full else [])
+    ens_cells, R = (100, 32) if args.small else (187, 32)  # 107 x 187 = 20 k cells
     lib = build_c()
-    t0 = time.perf_counter()
-    native_ok = flow.native_available()  # builds the package's kernel (cached)
-    t_build = time.perf_counter() - t0
-    backends = ["jax"] + (["native"] if native_ok else [])
-    print(f"jax {jax.__version__}, backend {jax.default_backend()}, float32")
-    print(
-        "native kernel: "
-        + (f"built/loaded in {t_build:.2f} s" if native_ok else "UNAVAILABLE")
+    native = flow.native_available()
+    cores = os.cpu_count() or 1
+    info = dict(
+        jax=jax.__version__,
+        machine=platform.processor() or platform.machine(),
+        cores=cores,
+        grid=sc["shape"],
+        drawpoints=sc["n_dp"],
+        params=PARAMS,
+        threshold=1,
+        dtype="float32",
+        native=native,
     )
+    print(json.dumps(info))
+    bm, dps = scenario(sc["shape"], sc["n_dp"])
+    st0 = flow.init_state(bm, dps, log_capacity=8)
+    g = st0.geometry
+    grid_bytes = 4 * g.size
+    rows = []
+
+    def show(row):
+        rows.append(row)
+        print(
+            f"{row['case']:<44}{row.get('compile_s', float('nan')):9.2f}"
+            f"{row['run_s']:9.2f}{row['cells']:11,}{row['moves']:14,}"
+            f"{row['moves'] / row['run_s'] / 1e6:9.2f}{row.get('vs_c', 1.0):7.2f}"
+        )
+
+    print(f"{'case':<44}{'compile':>9}{'run s':>9}{'cells':>11}{'moves':>14}"
+          f"{'Mmove/s':>9}{'vs C':>7}")  # fmt: skip
+    for cpd in one_cells:
+        for _ in range(args.repeat):
+            n = g.n_drawpoints * cpd
+            c = run_c(lib, st0, cpd)
+            show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
+            for b in ["native"] * native + ["jax"] * (not args.no_jax):
+                if b == "jax" and cpd > 2000 and not args.full:
+                    continue
+                r, c = bracketed(lib, st0, cpd, lambda b=b: run_one(bm, dps, cpd, b), c)
+                show(dict(case=f"{b}, one replicate, {n:,} cells", **r))
+                show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
+    # ensemble: R replicates in one call vs R sequential C runs
+    n = g.n_drawpoints * ens_cells
+    for _ in range(args.repeat):
+        c = run_c(lib, st0, ens_cells)
+        show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
+        threads = sorted({1, 2, cores}) if native else []
+        for th in threads:
+            os.environ["JAXCAVE_FLOW_THREADS"] = str(th)
+            r, c = bracketed(
+                lib,
+                st0,
+                ens_cells,
+                lambda: run_ensemble(bm, dps, ens_cells, R, "native"),
+                c,
+                reps=1,
+            )
+            r["vs_c"] = r["vs_c"]  # total rate of R replicates vs one C loop
+            show(dict(case=f"native, {R} x {n:,} cells, {th} thread(s)", **r))
+        os.environ.pop("JAXCAVE_FLOW_THREADS", None)
+        if args.full and not args.no_jax:
+            r, c = bracketed(
+                lib,
+                st0,
+                ens_cells,
+                lambda: run_ensemble(bm, dps, ens_cells, R, "jax"),
+                c,
+            )
+            show(dict(case=f"jax, {R} x {n:,} cells, 1 device", **r))
+        show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
+    # memory, each case in a fresh process
     print(
-        f"grid {shape}, {n_dp} drawpoints, {cells_per_dp} cells per drawpoint "
-        f"({n_dp * cells_per_dp:,} cells), {periods} periods"
+        f"\npeak memory above the loaded process (int32 grid {grid_bytes / 1e6:.0f} MB)"
     )
-    cols = ("compile s", 10), ("run s", 9), ("cells", 11), ("moves", 13)
-    hdr = f"{'case':<28}" + "".join(f"{c:>{w}}" for c, w in cols)
-    print(hdr + f"{'Mmoves/s':>10}{'vs C':>7}")
-    for label, two, p in [
-        ("homogeneous n=4 m=0", False, flow.FlowParams(4.0, 0.0)),
-        ("two-material n=4 m=1", True, flow.FlowParams(4.0, 1.0)),
-    ]:
-        bm, dps = scenario(*shape, n_dp, two)
-        # The machine is shared, so the load drifts: every run of ours is bracketed
-        # by C runs and compared with their mean rate (all C runs are printed).
-        tc, mc, cc_ = run_c(lib, bm, dps, p, cells_per_dp)
-        c_before = mc / tc / 1e6
-        name = "C sequential, " + label
-        print(f"{name:<28}{'-':>10}{tc:9.2f}{cc_:11,}{mc:13,}{c_before:10.2f}{1:7.2f}")
-        for b in ("native", "jax"):
-            if b not in backends:
-                continue
-            comp, run, moves, cells = run_jax(bm, dps, p, cells_per_dp, periods, b)
-            rate = moves / run / 1e6
-            tc, mc, cc_ = run_c(lib, bm, dps, p, cells_per_dp)
-            c_after = mc / tc / 1e6
-            c_rate = 0.5 * (c_before + c_after)
-            name = ("JAX, " if b == "jax" else "native, ") + label
-            print(
-                f"{name:<28}{comp:10.2f}{run:9.2f}{cells:11,}{moves:13,}"
-                f"{rate:10.2f}{rate / c_rate:7.2f}"
-            )
-            name = "C sequential, " + label
-            print(
-                f"{name:<28}{'-':>10}{tc:9.2f}{cc_:11,}{mc:13,}{c_after:10.2f}{1:7.2f}"
-            )
-            c_before = c_after
-    # ensembles on a smaller grid: replicate throughput vs one replicate
-    bm, dps = scenario(*eshape, en_dp, False)
-    p = flow.FlowParams(4.0, 0.0)
-    tc, mc, _ = run_c(lib, bm, dps, p, ecells)
-    c_rate = mc / tc / 1e6
-    print(
-        f"\nensembles on {eshape}, {en_dp} drawpoints, {ecells} cells each; "
-        f"C {c_rate:.2f} Mmoves/s"
-    )
-    t_cell = float(bm.cell_tonnes[0, 0, 0])
-    st0 = flow.init_state(bm, dps, log_capacity=en_dp * ecells + 8)
-    tonnes = jnp.full((en_dp,), ecells * t_cell, jnp.float32)
-    for b in backends:
-        for R in (1, 8, 32):
-            keys = jax.random.split(jax.random.key(1), R)
-            states = jax.tree.map(
-                lambda x, r=R: jnp.broadcast_to(x, (r, *x.shape)), st0
-            )
-            t0 = time.perf_counter()
-            comp = _run_period_vmap.lower(states, tonnes, p, keys, b).compile()
-            tcomp = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            _, rec = comp(states, tonnes, p, keys, b)
-            moves = int(rec.moves.sum())
-            run = time.perf_counter() - t0
-            rate = moves / run / 1e6
-            print(
-                f"  {b:<6} R={R:<3} compile {tcomp:6.2f} s  run {run:7.2f} s  "
-                f"total {rate:6.2f} Mmoves/s  per replicate {rate / R:6.2f}  "
-                f"total vs C {rate / c_rate:5.2f}"
-            )
+    mem_cases = [("one", one_cells[-1], 1, b) for b in ["native"] * native + ["jax"]]
+    mem_cases += [("ensemble", ens_cells, 8, b) for b in ["native"] * native]
+    for case, cpd, RR, b in mem_cases:
+        if b == "jax" and args.no_jax:
+            continue
+        peak = memory_child(case, sc["shape"], sc["n_dp"], cpd, RR, b)
+        row = dict(
+            case=f"memory, {b}, {case}, R={RR}, {g.n_drawpoints * cpd:,} cells",
+            peak_bytes=peak,
+            per_replicate_bytes=peak / RR,
+            per_replicate_grids=peak / RR / grid_bytes,
+        )
+        rows.append(row)
+        print(
+            f"{row['case']:<52} {peak / 1e9:6.2f} GB, per replicate "
+            f"{peak / RR / 1e9:6.3f} GB = {peak / RR / grid_bytes:4.2f} x grid"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(dict(info=info, rows=rows), indent=1))
 
 
 if __name__ == "__main__":

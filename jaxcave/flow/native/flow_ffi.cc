@@ -41,6 +41,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <mutex>
+#include <sys/mman.h>
 #include <string>
 #include <thread>
 #include <vector>
@@ -159,6 +160,7 @@ struct Replicate {
   double wd[9], lnd9[9];
   Rd step[9];
   int64_t plane2 = 0, moves = 0;
+  bool uniform_d50 = false;
   double sc_n = 0.0, sc_m = 0.0;
 
   inline const Tab& table(int32_t mk) {
@@ -166,36 +168,96 @@ struct Replicate {
     if (__builtin_expect(t.lnd != t.lnd, 0)) {
       const double l = std::log((double)pd50[mk]);
       t.lnd = (float)l;
-      t.w = m != 0.0 ? (float)std::exp(-m * l) : 1.0f;
+      t.w = (float)std::exp(-m * l);
     }
     return t;
+  }
+
+  // Moves of the current carry, booked after it (see book()).
+  struct Move {
+    int32_t x;      // the parcel that moved down
+    int32_t j;      // which of the 9 candidates it was
+    int32_t mk[9];  // the candidates (m = 0: for the d/dm score)
+  };
+  std::vector<Move> path;
+
+  // Per-parcel bookkeeping of the moves in `path`: distance, last moved, and (m = 0)
+  // the d/dm score. Nothing here feeds the next move, so it is kept off the chain of
+  // dependent grid reads that bounds a carry: done afterwards, with the parcel
+  // records prefetched a few moves ahead, the misses overlap instead of adding up.
+  void book() {
+    const size_t n = path.size();
+    constexpr size_t kAhead = 8;
+    for (size_t i = 0; i < n; i++) {
+      if (i + kAhead < n) {
+        const Move& f = path[i + kAhead];
+        __builtin_prefetch(dist + f.x, 1, 0);
+        __builtin_prefetch(lm + f.x, 1, 0);
+        if (m == 0.0 && !uniform_d50)
+          for (int r = 0; r < 9; r++)
+            if (f.mk[r] >= 0) __builtin_prefetch(pd50 + f.mk[r], 0, 0);
+      }
+      const Move& mv = path[i];
+      dist[mv.x] += step[mv.j];
+      lm[mv.x] = period;
+      // m != 0: the d/dm score was summed during the carry; one d50 everywhere: 0
+      if (m != 0.0 || uniform_d50) continue;
+      // d/dm log p_j = sum_k p_k ln d50_k - ln d50_j, p_k ~ d_k^-n (m = 0); zero
+      // when the candidates share one d50 (a homogeneous zone: no logarithm).
+      int nc = 0;
+      bool same = true;
+      Rp first = 0;
+      for (int r = 0; r < 9; r++)
+        if (mv.mk[r] >= 0) {
+          const Rp d = pd50[mv.mk[r]];
+          if (nc++ == 0) first = d;
+          same &= (d == first);
+        }
+      if (nc < 2 || same) continue;
+      double tot = 0.0, em = 0.0;
+      for (int r = 0; r < 9; r++)
+        if (mv.mk[r] >= 0) {
+          tot += wd[r];
+          em += wd[r] * std::log((double)pd50[mv.mk[r]]);
+        }
+      sc_m += em / tot - std::log((double)pd50[mv.x]);
+    }
+    path.clear();
   }
 
   // Carry the void of slot s up until it leaves, settles, or must wait.
   // Returns true if anything changed.
   bool carry(Rng& rng, int64_t s) {
+    return m == 0.0 ? carry_t<false>(rng, s) : carry_t<true>(rng, s);
+  }
+
+  template <bool kD50>
+  bool carry_t(Rng& rng, int64_t s) {
     int64_t v = spos[s];
     bool changed = false;
     for (;;) {
       // the level two above is a plane away: start its three rows now
       const int32_t* ahead = grid + v + plane2;
-      __builtin_prefetch(ahead + up[1], 0, 0);
-      __builtin_prefetch(ahead + up[4], 0, 0);
-      __builtin_prefetch(ahead + up[7], 0, 0);
+      __builtin_prefetch(ahead + up[1], 1, 3);
+      __builtin_prefetch(ahead + up[4], 1, 3);
+      __builtin_prefetch(ahead + up[7], 1, 3);
       int32_t mk[9];
       double w[9], lnd[9], tot = 0.0;
       int nc = 0;
       for (int r = 0; r < 9; r++) {
         const int32_t x = grid[v + up[r]];
         mk[r] = x;
+        w[r] = 0.0;
+        lnd[r] = 0.0;
         if (x >= 0) {
-          const Tab& t = table(x);
-          w[r] = wd[r] * (double)t.w;
-          lnd[r] = (double)t.lnd;
           nc++;
-        } else {
-          w[r] = 0.0;
-          lnd[r] = 0.0;
+          if (kD50) {  // m != 0: the d50 term is on the path of the choice
+            const Tab& t = table(x);
+            w[r] = wd[r] * (double)t.w;
+            lnd[r] = (double)t.lnd;
+          } else {
+            w[r] = wd[r];
+          }
         }
         tot += w[r];
       }
@@ -241,22 +303,22 @@ struct Replicate {
         double en = 0.0, em = 0.0;
         for (int r = 0; r < 9; r++) {
           en += w[r] * lnd9[r];
-          em += w[r] * lnd[r];
+          if (kD50) em += w[r] * lnd[r];
         }
         sc_n += en / tot - lnd9[j];
-        sc_m += em / tot - lnd[j];
+        if (kD50) sc_m += em / tot - lnd[j];
       }
       const int32_t x = mk[j];
-      const int64_t src = v + up[j];
+      path.push_back(Move{x, j, {}});
+      if (!kD50) std::memcpy(path.back().mk, mk, sizeof mk);
       grid[v] = x;
-      dist[x] += step[j];
-      lm[x] = period;
-      v = src;
+      v += up[j];
       grid[v] = kVoid;
       moves++;
       changed = true;
     }
     spos[s] = (int32_t)v;
+    book();
     return changed;
   }
 
@@ -275,6 +337,11 @@ struct Replicate {
         step[r] = (Rd)(d * P.cs);
       }
     plane2 = 2 * sx * sy;
+    if (m == 0.0) {  // a single d50 makes every d/dm term 0: skip reading d50
+      uniform_d50 = true;
+      for (int64_t i = 1; i < N; i++) uniform_d50 &= (pd50[i] == pd50[0]);
+    }
+    path.reserve(4096);
     Rng rng(seed);
     std::memset(tonnes, 0, sizeof(Rp) * D);
     std::memset(bymat, 0, sizeof(Rp) * D * M);
@@ -356,10 +423,56 @@ struct Replicate {
   }
 };
 
-// d50 tables of the workers, kept between calls (a pool: concurrent calls take
-// their own).
-std::mutex g_tab_mu;
-std::vector<std::vector<Tab>> g_tabs;
+// Scratch memory of a worker: the working copy of the grid and the d50 table, in
+// transparent huge pages. Every move reads a new plane of the grid (a random access
+// over tens of MB): with 4 KB pages each one also misses the TLB, which doubles its
+// cost; XLA's buffers are not in huge pages (numpy's, which the plain C loop uses,
+// are). Kept between calls in a pool, so a batch reuses them.
+struct Scratch {
+  void* p = nullptr;
+  size_t bytes = 0;
+  Scratch() = default;
+  Scratch(const Scratch&) = delete;
+  Scratch& operator=(const Scratch&) = delete;
+  Scratch(Scratch&& o) noexcept : p(o.p), bytes(o.bytes) { o.p = nullptr, o.bytes = 0; }
+  Scratch& operator=(Scratch&& o) noexcept {
+    std::swap(p, o.p);
+    std::swap(bytes, o.bytes);
+    return *this;
+  }
+  ~Scratch() {
+    if (p) munmap(p, bytes);
+  }
+  bool reserve(size_t want) {  // at least `want` bytes; false if out of memory
+    if (bytes >= want) return true;
+    if (p) munmap(p, bytes);
+    p = nullptr;
+    bytes = 0;
+    const size_t huge = size_t(2) << 20;
+    const size_t n = (want + huge - 1) / huge * huge;
+    void* q = mmap(nullptr, n, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+    if (q == MAP_FAILED) return false;
+#ifdef MADV_HUGEPAGE
+    madvise(q, n, MADV_HUGEPAGE);
+#endif
+    p = q;
+    bytes = n;
+    return true;
+  }
+};
+struct Worker {
+  Scratch grid, lm, dist, d50, tab;
+};
+
+// `n` items of `src` in `buf` (huge pages); nullptr if out of memory.
+template <class T>
+T* stage(Scratch& buf, const T* src, size_t n) {
+  if (!buf.reserve(sizeof(T) * n)) return nullptr;
+  std::memcpy(buf.p, src, sizeof(T) * n);
+  return static_cast<T*>(buf.p);
+}
+std::mutex g_pool_mu;
+std::vector<Worker> g_pool;
 
 int n_threads(int64_t batch) {
   int n = (int)std::thread::hardware_concurrency();
@@ -379,36 +492,47 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
       for (int64_t r = 0; r < B; r++)
         std::memcpy(out[i].at<char>(r), in[i].at<char>(r), in[i].bytes);
   const int nt = n_threads(B);
-  std::vector<std::vector<Tab>> tabs;
+  std::vector<Worker> workers;
   {
-    std::lock_guard<std::mutex> lock(g_tab_mu);
-    while ((int)tabs.size() < nt && !g_tabs.empty()) {
-      tabs.push_back(std::move(g_tabs.back()));
-      g_tabs.pop_back();
+    std::lock_guard<std::mutex> lock(g_pool_mu);
+    while ((int)workers.size() < nt && !g_pool.empty()) {
+      workers.push_back(std::move(g_pool.back()));
+      g_pool.pop_back();
     }
   }
-  tabs.resize(nt);
-  for (auto& t : tabs)
-    if ((int64_t)t.size() != P.N) {
-      std::vector<Tab>().swap(t);
-      try {
-        t.resize((size_t)P.N);
-      } catch (const std::bad_alloc&) {
-        return ffi::Error(ffi::ErrorCode::kResourceExhausted,
-                          "native flow kernel: out of memory for the d50 table");
-      }
-    }
+  workers.resize(nt);
+  std::atomic<bool> oom{false};
   std::atomic<int64_t> next{0};
   auto worker = [&](int t) {
-    Tab* tab = tabs[t].data();
     for (int64_t r; (r = next.fetch_add(1)) < B;) {
-      std::memset(tab, 0xFF, sizeof(Tab) * (size_t)P.N);  // all NaN: not yet filled
       const uint32_t* sd = in[A_SEED].at<uint32_t>(r);
       const Rp* nm = in[A_NM].at<Rp>(r);
+      Worker& wk = workers[t];
+      Tab* tab = nullptr;
+      if (nm[1] != 0) {  // the d50 table, needed only when m != 0
+        if (!wk.tab.reserve(sizeof(Tab) * (size_t)P.N)) {
+          oom = true;
+          return;
+        }
+        tab = static_cast<Tab*>(wk.tab.p);
+        std::memset(tab, 0xFF, sizeof(Tab) * (size_t)P.N);  // all NaN: not filled
+      }
+      // working copies in huge pages of what the moves touch at random
+      int32_t* const st_grid = out[A_GRID].at<int32_t>(r);
+      int32_t* const st_lm = out[A_LM].at<int32_t>(r);
+      Rd* const st_dist = out[A_DIST].at<Rd>(r);
+      int32_t* const grid = stage(wk.grid, st_grid, (size_t)P.size);
+      int32_t* const lm = stage(wk.lm, st_lm, (size_t)P.N);
+      Rd* const dist = stage(wk.dist, st_dist, (size_t)P.N);
+      const Rp* const d50 = stage(wk.d50, in[A_PD50].at<Rp>(r), (size_t)P.N);
+      if (!grid || !lm || !dist || !d50) {
+        oom = true;
+        return;
+      }
       Replicate<Rp, Rd> rep{P,
-                            out[A_GRID].at<int32_t>(r),
-                            out[A_LM].at<int32_t>(r),
-                            out[A_DIST].at<Rd>(r),
+                            grid,
+                            lm,
+                            dist,
                             out[A_SPOS].at<int32_t>(r),
                             out[A_SBIRTH].at<int32_t>(r),
                             out[A_SACT].at<bool>(r),
@@ -422,7 +546,7 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
                             out[A_SCORE].at<Rp>(r),
                             in[A_PMAT].at<int32_t>(r),
                             in[A_PDENS].at<Rp>(r),
-                            in[A_PD50].at<Rp>(r),
+                            d50,
                             in[A_PATTR].at<Rp>(r),
                             in[A_DPC].at<int32_t>(r),
                             *in[A_PERIOD].at<int32_t>(r),
@@ -437,6 +561,9 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
                             out[O_COUNTERS].at<int32_t>(r),
                             tab};
       rep.run();
+      std::memcpy(st_grid, grid, sizeof(int32_t) * (size_t)P.size);
+      std::memcpy(st_lm, lm, sizeof(int32_t) * (size_t)P.N);
+      std::memcpy(st_dist, dist, sizeof(Rd) * (size_t)P.N);
     }
   };
   if (nt == 1) {
@@ -448,10 +575,13 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
     for (auto& th : pool) th.join();
   }
   {
-    std::lock_guard<std::mutex> lock(g_tab_mu);
-    for (auto& t : tabs) g_tabs.push_back(std::move(t));
-    while (g_tabs.size() > 2 * std::thread::hardware_concurrency()) g_tabs.pop_back();
+    std::lock_guard<std::mutex> lock(g_pool_mu);
+    for (auto& w : workers) g_pool.push_back(std::move(w));
+    while (g_pool.size() > std::thread::hardware_concurrency()) g_pool.pop_back();
   }
+  if (oom)
+    return ffi::Error(ffi::ErrorCode::kResourceExhausted,
+                      "native flow kernel: out of memory for the d50 table");
   return ffi::Error::Success();
 }
 
