@@ -27,7 +27,6 @@ import json
 import os
 import pathlib
 import platform
-import resource
 import subprocess
 import sys
 import time
@@ -233,7 +232,9 @@ def main():
             for b in ["native"] * native + ["jax"] * (not args.no_jax):
                 if b == "jax" and cpd > 2000 and not args.full:
                     continue
-                r, c = bracketed(lib, st0, cpd, lambda b=b: run_one(bm, dps, cpd, b), c)
+                r, c = bracketed(
+                    lib, st0, cpd, lambda b=b, cpd=cpd: run_one(bm, dps, cpd, b), c
+                )
                 show(dict(case=f"{b}, one replicate, {n:,} cells", **r))
                 show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
     # ensemble: R replicates in one call vs R sequential C runs

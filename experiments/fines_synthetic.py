@@ -83,7 +83,7 @@ def _zone_widths(states, reps):
     level's width and the MZ height; and whether any zone touched a model wall."""
     widths, walls = [], False
     for r in range(reps):
-        s = jax.tree.map(lambda x, r=r: x[r], states)
+        s = flow.replicate(states, r)
         mz = np.asarray(flow.movement_zone(s))
         walls |= bool(mz[[0, -1]].any() or mz[:, [0, -1]].any())
         widths.append(
@@ -100,7 +100,7 @@ def _level_widths(states, reps):
     """Mean over replicates of the MZ width along x (m) at every level."""
     out = []
     for r in range(reps):
-        mz = np.asarray(flow.movement_zone(jax.tree.map(lambda x, r=r: x[r], states)))
+        mz = np.asarray(flow.movement_zone(flow.replicate(states, r)))
         out.append(
             [flow.zone_width(mz, CELL, axis=0, level=k) for k in range(mz.shape[2])]
         )

@@ -11,10 +11,12 @@ are run *unchanged* with the native kernel: a fixture swaps ``flow.run_period``,
 distribution between the backends (two-sample tests), mixing backends mid-run,
 float32, and the failure modes (no compiler, bad backend name).
 
-Skipped, not failed, where no C compiler is available.
+Skipped, not failed, where the prebuilt module is missing (a build without a C++
+compiler).
 """
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -26,9 +28,11 @@ from scipy import stats
 
 from jaxcave import flow
 from jaxcave.flow import _native
+from jaxcave.flow._simulate import _run_period_vmap, _vmapped
+from jaxcave.flow._state import batch_states
 
 pytestmark = pytest.mark.skipif(
-    not flow.native_available(), reason="no C compiler for the native flow kernel"
+    not flow.native_available(), reason="the native flow kernel was not built"
 )
 
 P_REJECT = 1e-3  # as in test_flow_rule: a correct rule fails one test in 1000
@@ -180,25 +184,166 @@ def test_float32_mode():
 
 
 def test_backend_errors_and_fallback(monkeypatch, tmp_path):
+    """A bad name is an error; a missing prebuilt module warns once and runs the
+    JAX kernel (nothing is compiled); a module in a directory others can write is
+    refused."""
     bm, dps, sched = sim._random_model(0)
     p = flow.FlowParams(4.0, 0.0)
     with pytest.raises(ValueError, match="backend='cuda'"):
         flow.simulate(bm, dps, sched, p, key=jax.random.key(0), backend="cuda")
-    # no compiler and an empty cache: native raises clearly, auto falls back
-    monkeypatch.setenv("CC", "/nonexistent/cc")
-    monkeypatch.setenv("JAXCAVE_CACHE_DIR", str(tmp_path))
-    _native._library.cache_clear()
+    monkeypatch.setattr(_native, "_MODULE", "jaxcave.flow._no_such_module")
+    monkeypatch.setattr(_native, "_warned", False)
+    _native._module.cache_clear()
     try:
-        with pytest.raises(flow.NativeBackendError, match="C compiler"):
-            flow.simulate(bm, dps, sched, p, key=jax.random.key(0), backend="native")
         assert not flow.native_available()
-        with pytest.warns(RuntimeWarning, match="falling back to the JAX"):
+        with pytest.warns(RuntimeWarning, match="running the JAX kernel instead"):
             a, _ = flow.simulate(
-                bm, dps, sched, p, key=jax.random.key(0), backend="auto"
+                bm, dps, sched, p, key=jax.random.key(0), backend="native"
             )
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # once only
+            flow.simulate(bm, dps, sched, p, key=jax.random.key(0), backend="auto")
         b, _ = flow.simulate(bm, dps, sched, p, key=jax.random.key(0), backend="jax")
         np.testing.assert_array_equal(np.asarray(a.grid), np.asarray(b.grid))
     finally:
         monkeypatch.undo()
-        _native._library.cache_clear()
+        _native._module.cache_clear()
     assert flow.native_available()
+    lib = tmp_path / "lib.so"
+    lib.write_bytes(b"")
+    lib.chmod(0o666)
+    with pytest.raises(flow.NativeBackendError, match="writable by others"):
+        _native._check_not_writable_by_others(str(lib))
+    lib.chmod(0o600)
+    tmp_path.chmod(0o777)
+    with pytest.raises(flow.NativeBackendError, match="writable by others"):
+        _native._check_not_writable_by_others(str(lib))
+    tmp_path.chmod(0o700)
+    _native._check_not_writable_by_others(str(lib))
+
+
+def test_no_callback_and_in_place_under_jit_scan_vmap():
+    """The kernel is one XLA custom call (no host callback), also under vmap and
+    scan; under vmap the shared parcel tables enter once (no replicate axis)."""
+    bm, dps, sched = sim._random_model(1)
+    st = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    p = flow.FlowParams(4.0, 1.0)
+    t = jnp.asarray(sched[0])
+    txt = str(
+        jax.make_jaxpr(
+            lambda s: flow.run_period(s, t, p, key=jax.random.key(0), backend="native")
+        )(st)
+    )
+    assert "ffi_call" in txt and "callback" not in txt
+    states = batch_states(st, 3)
+    assert states.parcel_d50.shape == st.parcel_d50.shape  # one copy
+    keys = jax.random.split(jax.random.key(0), 3)
+    hlo = (
+        jax.jit(
+            lambda s, k: _vmapped(s, t, p, k, "native"),
+        )
+        .lower(states, keys)
+        .as_text()
+    )
+    assert hlo.count("jaxcave_flow_period") == 1  # one batched call, no loop
+    assert "callback" not in hlo
+
+
+def test_threaded_batch_matches_single_runs(monkeypatch):
+    """Replicates of a batch run on threads: each equals its single run exactly,
+    whatever the number of threads; nested vmap folds into one batch."""
+    bm, dps, sched = sim._random_model(2)
+    p = flow.FlowParams(3.0, 0.5)
+    st = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    t = jnp.asarray(sched[0])
+    keys = jax.random.split(jax.random.key(5), 6)
+    singles = [flow.run_period(st, t, p, key=k, backend="native")[0].grid for k in keys]
+    for threads in ("1", "2", "5"):
+        monkeypatch.setenv("JAXCAVE_FLOW_THREADS", threads)
+        out, rec = _run_period_vmap(batch_states(st, 6), t, p, keys, "native")
+        for r in range(6):
+            np.testing.assert_array_equal(out.grid[r], singles[r])
+    nested = jax.vmap(
+        jax.vmap(lambda k: flow.run_period(st, t, p, key=k, backend="native")[0].grid)
+    )(keys.reshape(2, 3))
+    np.testing.assert_array_equal(nested.reshape(6, -1), np.stack(singles))
+
+
+@pytest.mark.parametrize("m", [0.0, 0.7])
+def test_score_matches_the_chosen_path(m):
+    """One drawpoint, one cell drawn per period, threshold 1, in a column of random
+    d50: the void climbs alone. From the grids before and after, the path is
+    recovered (the void's moves are the parcels displaced, one per level), and
+    the score sum of d/dn, d/dm log p(chosen) is recomputed in numpy."""
+    rng = np.random.default_rng(0)
+    nx, ny, nz = 5, 5, 6
+    d50 = rng.uniform(0.05, 1.0, (nx, ny, nz))
+    bm = flow.BlockModel(np.zeros((nx, ny, nz), np.int32), 2700.0, d50, cell_size=1.0)
+    dps = flow.Drawpoints(["a"], [(2, 2, 0)])
+    n = 3.0
+    p = flow.FlowParams(n, m)
+    t = float(bm.cell_tonnes[0, 0, 0])
+    st = flow.init_state(bm, dps, log_capacity=16)
+    g = st.geometry
+    d50_flat = np.asarray(st.parcel_d50)
+    expect = np.zeros(2)
+    for period in range(4):
+        grid0 = np.asarray(st.grid)
+        st, rec = flow.run_period(
+            st, jnp.asarray([t]), p, key=jax.random.key(period), backend="native"
+        )
+        grid1 = np.asarray(st.grid)
+        # the void started at the drawpoint cell and moved up level by level: at
+        # level k it took the parcel now at its old position
+        v = g.flat(2, 2, 0)
+        for _ in range(int(rec.moves)):
+            mk0 = grid0[
+                v
+                + (g.sx * g.sy)
+                + np.array([dy * g.sx + dx for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
+            ]
+            cand = mk0 >= 0
+            chosen = grid1[v]
+            j = int(np.flatnonzero(mk0 == chosen)[0])
+            dy, dx = divmod(j, 3)
+            dist = np.sqrt(1.0 + (dx - 1) ** 2 + (dy - 1) ** 2)
+            ld = np.log(
+                np.sqrt(
+                    1.0 + (np.arange(9) % 3 - 1) ** 2 + (np.arange(9) // 3 - 1) ** 2
+                )
+            )
+            lw = np.where(cand, np.log(d50_flat[np.maximum(mk0, 0)]), 0.0)
+            w = np.where(cand, np.exp(-n * ld - m * lw), 0.0)
+            pk = w / w.sum()
+            if cand.sum() > 1:
+                expect += [(pk * ld).sum() - np.log(dist), (pk * lw).sum() - lw[j]]
+            v = v + (g.sx * g.sy) + (dy - 1) * g.sx + (dx - 1)
+        assert int(rec.moves) > 0
+    # m > 0: ln d50 enters through a float32 table (relative 1e-7 per term, ~30
+    # terms); m = 0: float64 logarithms. The sum is O(1).
+    np.testing.assert_allclose(np.asarray(st.score), expect, rtol=1e-5, atol=1e-6)
+    assert abs(expect[0]) > 1e-2 and abs(expect[1]) > 1e-2  # both parts exercised
+
+
+def test_score_is_zero_for_one_d50_and_one_candidate():
+    """With one d50 everywhere the d/dm terms vanish exactly; a void with a single
+    candidate (a one-cell-wide column) contributes nothing to either part."""
+    bm = flow.BlockModel(np.zeros((1, 1, 8), np.int32), 2700.0, 0.5, cell_size=1.0)
+    dps = flow.Drawpoints(["a"], [(0, 0, 0)])
+    t = float(bm.cell_tonnes[0, 0, 0])
+    st = flow.init_state(bm, dps, log_capacity=8)
+    st, rec = flow.run_period(
+        st, jnp.asarray([3 * t]), flow.FlowParams(4.0, 1.0), key=jax.random.key(0),
+        backend="native",
+    )  # fmt: skip
+    assert int(rec.moves) > 0
+    np.testing.assert_array_equal(np.asarray(st.score), 0.0)
+    bm, dps, sched = sim._random_model(4)
+    bm = flow.BlockModel(bm.material, bm.density, 0.3, cell_size=bm.cell_size)
+    st = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    st, rec = flow.run_period(
+        st, jnp.asarray(sched[0]), flow.FlowParams(4.0, 0.0), key=jax.random.key(1),
+        backend="native",
+    )  # fmt: skip
+    assert int(rec.moves) > 0 and float(st.score[0]) != 0.0
+    assert float(st.score[1]) == 0.0

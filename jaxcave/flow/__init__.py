@@ -32,7 +32,16 @@ from ._simulate import (
     simulate_ensemble,
     simulate_scan,
 )
-from ._state import AIR, GAP, ROCK, VOID, FlowState, init_state
+from ._state import (
+    AIR,
+    GAP,
+    ROCK,
+    VOID,
+    FlowState,
+    batch_states,
+    init_state,
+    replicate,
+)
 
 __all__ = [
     "AIR",
@@ -45,6 +54,7 @@ __all__ = [
     "FlowState",
     "NativeBackendError",
     "PeriodRecord",
+    "batch_states",
     "cell_markers",
     "cumulative_dilution",
     "dilution",
@@ -57,6 +67,7 @@ __all__ = [
     "load_checkpoint",
     "log_capacity_for",
     "make_schedule",
+    "replicate",
     "movement_zone",
     "native_available",
     "run_period",

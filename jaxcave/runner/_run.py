@@ -354,7 +354,7 @@ def run_fields(result: RunResult) -> dict[str, np.ndarray]:
     """
     inp, st = result.inputs, result.states
     bm = inp.block_model
-    st0 = jax.tree.map(lambda x: x[0], st)
+    st0 = flow.replicate(st, 0)
     cm = np.asarray(flow.cell_markers(st0))
     full = cm >= 0
     safe = np.where(full, cm, 0)
