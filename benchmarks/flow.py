@@ -44,17 +44,47 @@ MINE = dict(shape=(145, 205, 400), n_dp=107)
 SMALL = dict(shape=(60, 60, 120), n_dp=9)
 
 
-def build_c():
+def build_c(name="flow_baseline"):
+    # benchmarks/_build/ is ours (mode 0700), next to the sources
     out = HERE / "_build"
     out.mkdir(exist_ok=True, mode=0o700)
-    so = out / "flow_baseline.so"
-    src = HERE / "flow_baseline.c"
+    so = out / f"{name}.so"
+    src = HERE / f"{name}.c"
     if not so.exists() or so.stat().st_mtime < src.stat().st_mtime:
         cmd = ["cc", "-O3", "-march=native", "-shared", "-fPIC", str(src)]
         subprocess.run([*cmd, "-o", str(so), "-lm"], check=True)
     lib = ctypes.CDLL(str(so))
-    lib.flow_draw.restype = ctypes.c_longlong
+    if name == "flow_baseline":
+        lib.flow_draw.restype = ctypes.c_longlong
     return lib
+
+
+def latency(grid_bytes, repeat=3):
+    """ns per random access over a grid-sized buffer: dependent (a chain, as the
+    moves of one void) and independent (8 interleaved chains), 4 KB / huge pages."""
+    lib = build_c("mem_latency")
+    rows = []
+    for huge in (0, 1):
+        out = np.zeros(2)
+        best = [np.inf, np.inf]
+        for _ in range(repeat):
+            lib.mem_latency(
+                ctypes.c_int64(grid_bytes),
+                ctypes.c_int(huge),
+                ctypes.c_int64(4_000_000),
+                out.ctypes.data_as(ctypes.c_void_p),
+            )
+            best = [min(best[0], out[0]), min(best[1], out[1])]
+        rows.append(
+            dict(
+                case=f"random access, {grid_bytes / 1e6:.0f} MB, "
+                + ("huge pages" if huge else "4 KB pages"),
+                dependent_ns=best[0],
+                independent_ns=best[1],
+                bandwidth_GBps=64 / best[1],
+            )
+        )
+    return rows
 
 
 def scenario(shape, n_dp):
@@ -155,22 +185,30 @@ def bracketed(lib, st0, cells_per_dp, fn, c_before, reps=1):
     return res, c_after
 
 
+def rss(field: str) -> int:
+    """VmRSS (now) or VmHWM (peak since the last reset) of this process, bytes."""
+    for line in open("/proc/self/status"):
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) * 1024
+    raise RuntimeError(field)
+
+
 def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
-    """Peak RSS (bytes) of a fresh process running one case, minus its RSS before."""
+    """Peak RSS (bytes) of a fresh process running one case, minus its RSS before
+    the case (block model built, jax and the kernel loaded)."""
     code = (
-        "import sys, resource, json; sys.argv = ['x'];"
+        "import sys, json, gc; sys.argv = ['x'];"
         "import benchmarks.flow as b; import jax, jax.numpy as jnp;"
         f"bm, dps = b.scenario({tuple(shape)!r}, {n_dp});"
         "from jaxcave import flow; flow.native_available();"
-        "import gc; gc.collect();"
-        "r0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
+        "gc.collect(); r0 = b.rss('VmRSS');"
+        "open('/proc/self/clear_refs', 'w').write('5');"  # reset the peak (VmHWM)
         + (
             f"b.run_one(bm, dps, {cells_per_dp}, {backend!r}, periods=2)"
             if case == "one"
             else f"b.run_ensemble(bm, dps, {cells_per_dp}, {R}, {backend!r})"
         )
-        + ";r1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
-        "print(json.dumps([r0 * 1024, r1 * 1024]))"
+        + ";print(json.dumps([r0, b.rss('VmHWM')]))"
     )
     env = dict(os.environ, PYTHONPATH=str(HERE.parent))
     out = subprocess.run(
@@ -189,6 +227,9 @@ def main():
     ap.add_argument("--json", type=pathlib.Path, help="write the rows to this file")
     ap.add_argument("--repeat", type=int, default=1, help="repeat each row")
     ap.add_argument("--no-jax", action="store_true", help="skip the JAX kernel")
+    ap.add_argument(
+        "--latency", action="store_true", help="only the memory latency rows"
+    )
     args = ap.parse_args()
     sc = SMALL if args.small else MINE
     one_cells = [600] if args.small else [1870] + ([9346] if args.full else [])
@@ -213,6 +254,16 @@ def main():
     g = st0.geometry
     grid_bytes = 4 * g.size
     rows = []
+    lat = latency(grid_bytes)
+    for row in lat:
+        print(
+            f"{row['case']:<44} dependent {row['dependent_ns']:6.1f} ns, "
+            f"independent {row['independent_ns']:5.1f} ns "
+            f"({row['bandwidth_GBps']:.1f} GB/s of cache lines)"
+        )
+    rows += lat
+    if args.latency:
+        return
 
     def show(row):
         rows.append(row)

@@ -243,11 +243,11 @@ def run_period(
         key: the run's key; the period uses ``fold_in(key, state.period)`` and sweep
             ``s`` of it ``fold_in(that, s)``, so any period replays from its state.
         backend: ``"jax"`` (the reference kernel, concurrent sweeps; default),
-            ``"native"`` (compiled sequential C kernel on the host, see
-            ``jaxcave.flow._native``; raises ``NativeBackendError`` without a C
-            compiler) or ``"auto"`` (native on CPU when it builds, else JAX with a
-            warning). Both follow the same single-void law (docs/flow.md); their
-            random streams differ, each reproducible from ``key``.
+            ``"native"`` (the compiled sequential CPU kernel, an XLA custom call
+            built at install, see ``jaxcave.flow._native``; without the prebuilt
+            module it warns once and runs the JAX kernel) or ``"auto"`` (native on
+            CPU, JAX on GPU). Both follow the same single-void law (docs/flow.md);
+            their random streams differ, each reproducible from ``key``.
 
     Returns:
         The state after the period and its :class:`PeriodRecord`.

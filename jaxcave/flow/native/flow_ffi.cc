@@ -155,6 +155,8 @@ struct Replicate {
   Rp *tonnes, *bymat, *d50sum, *attrsum;
   int32_t *cells, *counters;
   Tab* tab;
+  const int32_t* grid0;  // the grid at the start of the period
+  Rd* dw;                // distance gained this period by the parcel at each position
 
   int up[9], nb[18];
   double wd[9], lnd9[9];
@@ -173,37 +175,52 @@ struct Replicate {
     return t;
   }
 
-  // Moves of the current carry, booked after it (see book()).
+  // m = 0 with more than one d50: the candidates of each move of the current carry,
+  // for the d/dm score, summed after the carry (book()).
   struct Move {
-    int32_t x;      // the parcel that moved down
-    int32_t j;      // which of the 9 candidates it was
-    int32_t mk[9];  // the candidates (m = 0: for the d/dm score)
+    int32_t j;      // which of the 9 candidates was chosen
+    int32_t mk[9];  // the candidates
   };
   std::vector<Move> path;
 
-  // Per-parcel bookkeeping of the moves in `path`: distance, last moved, and (m = 0)
-  // the d/dm score. Nothing here feeds the next move, so it is kept off the chain of
-  // dependent grid reads that bounds a carry: done afterwards, with the parcel
-  // records prefetched a few moves ahead, the misses overlap instead of adding up.
+  // Positions the void of the current carry moved from, in order, and the
+  // candidate it took each time.
+  struct Step {
+    int32_t v, j;
+  };
+  std::vector<Step> trail;
+
+  // Distance gained this period, by position (dw): the parcel now at trail[i].v came
+  // from trail[i + 1].v, one step of kind j. Walked bottom-up, so each read sees the
+  // value from before this carry. Off the chain of dependent grid reads of the carry,
+  // and with the rows prefetched ahead, the misses overlap.
+  void gains() {
+    const size_t n = trail.size();
+    constexpr size_t kAhead = 8;
+    for (size_t i = 0; i < n; i++) {
+      if (i + kAhead < n) __builtin_prefetch(dw + trail[i + kAhead].v, 1, 3);
+      const int64_t v = trail[i].v, src = v + up[trail[i].j];
+      dw[v] = dw[src] + step[trail[i].j];
+    }
+    trail.clear();
+  }
+
+  // The d/dm score of the moves in `path` (m = 0). It does not feed the next move,
+  // so it is kept off the chain of dependent grid reads that bounds a carry: done
+  // afterwards, with the d50 of the candidates prefetched a few moves ahead, the
+  // misses overlap instead of adding up.
   void book() {
     const size_t n = path.size();
     constexpr size_t kAhead = 8;
     for (size_t i = 0; i < n; i++) {
       if (i + kAhead < n) {
         const Move& f = path[i + kAhead];
-        __builtin_prefetch(dist + f.x, 1, 0);
-        __builtin_prefetch(lm + f.x, 1, 0);
-        if (m == 0.0 && !uniform_d50)
-          for (int r = 0; r < 9; r++)
-            if (f.mk[r] >= 0) __builtin_prefetch(pd50 + f.mk[r], 0, 0);
+        for (int r = 0; r < 9; r++)
+          if (f.mk[r] >= 0) __builtin_prefetch(pd50 + f.mk[r], 0, 0);
       }
       const Move& mv = path[i];
-      dist[mv.x] += step[mv.j];
-      lm[mv.x] = period;
-      // m != 0: the d/dm score was summed during the carry; one d50 everywhere: 0
-      if (m != 0.0 || uniform_d50) continue;
       // d/dm log p_j = sum_k p_k ln d50_k - ln d50_j, p_k ~ d_k^-n (m = 0); zero
-      // when the candidates share one d50 (a homogeneous zone: no logarithm).
+      // when the candidates share one d50 (no logarithm needed).
       int nc = 0;
       bool same = true;
       Rp first = 0;
@@ -220,7 +237,7 @@ struct Replicate {
           tot += wd[r];
           em += wd[r] * std::log((double)pd50[mv.mk[r]]);
         }
-      sc_m += em / tot - std::log((double)pd50[mv.x]);
+      sc_m += em / tot - std::log((double)pd50[mv.mk[mv.j]]);
     }
     path.clear();
   }
@@ -309,16 +326,21 @@ struct Replicate {
         if (kD50) sc_m += em / tot - lnd[j];
       }
       const int32_t x = mk[j];
-      path.push_back(Move{x, j, {}});
-      if (!kD50) std::memcpy(path.back().mk, mk, sizeof mk);
+      if (!kD50 && !uniform_d50) {
+        path.push_back(Move{j, {}});
+        std::memcpy(path.back().mk, mk, sizeof mk);
+      }
+      const int64_t src = v + up[j];
+      trail.push_back({(int32_t)v, j});
       grid[v] = x;
-      v += up[j];
+      v = src;
       grid[v] = kVoid;
       moves++;
       changed = true;
     }
     spos[s] = (int32_t)v;
-    book();
+    gains();
+    if (!path.empty()) book();
     return changed;
   }
 
@@ -342,6 +364,7 @@ struct Replicate {
       for (int64_t i = 1; i < N; i++) uniform_d50 &= (pd50[i] == pd50[0]);
     }
     path.reserve(4096);
+    trail.reserve(4096);
     Rng rng(seed);
     std::memset(tonnes, 0, sizeof(Rp) * D);
     std::memset(bymat, 0, sizeof(Rp) * D * M);
@@ -392,6 +415,12 @@ struct Replicate {
           lper[lc] = period;
         }
         *lcount = lc + 1;
+        // the drawn parcel leaves with its records: it moved this period if it is
+        // not where the period found it (parcels only move down)
+        if (grid0[cell] != mk) {
+          lm[mk] = period;
+          dist[mk] += dw[cell];
+        }
         grid[cell] = kVoid;
         spos[s] = (int32_t)cell;
         sbirth[s] = lc;
@@ -415,6 +444,14 @@ struct Replicate {
       }
       rounds++;
       if (!progress) break;
+    }
+    // every parcel not where the period found it moved: its records
+    for (int64_t p = 0; p < P.size; p++) {
+      const int32_t x = grid[p];
+      if (x >= 0 && x != grid0[p]) {
+        lm[x] = period;
+        dist[x] += dw[p];
+      }
     }
     score[0] = (Rp)((double)score[0] + sc_n);
     score[1] = (Rp)((double)score[1] + sc_m);
@@ -461,7 +498,7 @@ struct Scratch {
   }
 };
 struct Worker {
-  Scratch grid, lm, dist, d50, tab;
+  Scratch grid, dw, tab;
 };
 
 // `n` items of `src` in `buf` (huge pages); nullptr if out of memory.
@@ -517,22 +554,22 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
         tab = static_cast<Tab*>(wk.tab.p);
         std::memset(tab, 0xFF, sizeof(Tab) * (size_t)P.N);  // all NaN: not filled
       }
-      // working copies in huge pages of what the moves touch at random
+      // working copies in huge pages of what the moves touch at random: the grid
+      // and the distance by position (the state's grid stays the start grid)
       int32_t* const st_grid = out[A_GRID].at<int32_t>(r);
-      int32_t* const st_lm = out[A_LM].at<int32_t>(r);
-      Rd* const st_dist = out[A_DIST].at<Rd>(r);
       int32_t* const grid = stage(wk.grid, st_grid, (size_t)P.size);
-      int32_t* const lm = stage(wk.lm, st_lm, (size_t)P.N);
-      Rd* const dist = stage(wk.dist, st_dist, (size_t)P.N);
-      const Rp* const d50 = stage(wk.d50, in[A_PD50].at<Rp>(r), (size_t)P.N);
-      if (!grid || !lm || !dist || !d50) {
+      Rd* const dw = wk.dw.reserve(sizeof(Rd) * (size_t)P.size)
+                         ? static_cast<Rd*>(wk.dw.p)
+                         : nullptr;
+      if (!grid || !dw) {
         oom = true;
         return;
       }
+      std::memset(dw, 0, sizeof(Rd) * (size_t)P.size);  // nothing moved yet
       Replicate<Rp, Rd> rep{P,
                             grid,
-                            lm,
-                            dist,
+                            out[A_LM].at<int32_t>(r),
+                            out[A_DIST].at<Rd>(r),
                             out[A_SPOS].at<int32_t>(r),
                             out[A_SBIRTH].at<int32_t>(r),
                             out[A_SACT].at<bool>(r),
@@ -546,7 +583,7 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
                             out[A_SCORE].at<Rp>(r),
                             in[A_PMAT].at<int32_t>(r),
                             in[A_PDENS].at<Rp>(r),
-                            d50,
+                            in[A_PD50].at<Rp>(r),
                             in[A_PATTR].at<Rp>(r),
                             in[A_DPC].at<int32_t>(r),
                             *in[A_PERIOD].at<int32_t>(r),
@@ -559,11 +596,11 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
                             out[O_ATTR].at<Rp>(r),
                             out[O_CELLS].at<int32_t>(r),
                             out[O_COUNTERS].at<int32_t>(r),
-                            tab};
+                            tab,
+                            st_grid,
+                            dw};
       rep.run();
       std::memcpy(st_grid, grid, sizeof(int32_t) * (size_t)P.size);
-      std::memcpy(st_lm, lm, sizeof(int32_t) * (size_t)P.N);
-      std::memcpy(st_dist, dist, sizeof(Rd) * (size_t)P.N);
     }
   };
   if (nt == 1) {
