@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxcave import flow
-from jaxcave.flow._simulate import _run_period_jit, _run_period_vmap, _step_donated
+from jaxcave.flow._simulate import _period_donated, _run_period_jit, _split
 from jaxcave.flow._state import batch_states
 
 HERE = pathlib.Path(__file__).resolve().parent
@@ -109,7 +109,7 @@ def run_c(lib, st0, cells_per_dp, seed=12345):
     d50 = (np.array(st0.parcel_d50, np.float64) ** (-PARAMS["m"])).astype(np.float32)
     dp = np.array(st0.dp_cells[:, 0], np.int32)
     drawn = ctypes.c_int64(0)
-    t0 = time.perf_counter()
+    t0, p0 = time.perf_counter(), time.process_time()
     moves = lib.flow_draw(
         grid.ctypes.data_as(ctypes.c_void_p),
         d50.ctypes.data_as(ctypes.c_void_p),
@@ -123,51 +123,71 @@ def run_c(lib, st0, cells_per_dp, seed=12345):
         ctypes.c_uint64(seed),
         ctypes.byref(drawn),
     )
-    return dict(run_s=time.perf_counter() - t0, moves=int(moves), cells=drawn.value)
+    return dict(
+        run_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - p0,
+        moves=int(moves),
+        cells=drawn.value,
+    )
+
+
+def _compiled_period(st, tonnes, p, key, backend, batched):
+    """The period as simulate()/simulate_ensemble() run it on their own states
+    (donated: updated in place), compiled; returns (compiled, compile seconds)."""
+    mine, kept = _split(st)
+    keep = (kept, tonnes, p, key, backend, batched)
+    t0 = time.perf_counter()
+    comp = _period_donated.lower(keep, mine).compile()
+    return comp, keep, time.perf_counter() - t0
 
 
 def run_one(bm, dps, cells_per_dp, backend, periods=1):
-    """One replicate, ``periods`` periods of the same tonnes, as simulate() runs it
-    (the state donated from the second period on)."""
+    """One replicate, ``periods`` periods of the same tonnes, as simulate() runs a
+    fresh state (its buffers donated to each period)."""
     p = flow.FlowParams(**PARAMS)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     per = cells_per_dp // periods
     st = flow.init_state(bm, dps, log_capacity=len(dps) * per * periods + 8)
     tonnes = jnp.full((len(dps),), per * t_cell, jnp.float32)
     key = jax.random.key(0)
-    t0 = time.perf_counter()
-    _run_period_jit.lower(st, tonnes, p, key=key, backend=backend).compile()
-    t_compile = time.perf_counter() - t0
+    comp, keep, t_compile = _compiled_period(st, tonnes, p, key, backend, False)
+    mine = _split(st)[0]
+    del st
     moves = cells = 0
-    t0 = time.perf_counter()
-    for i in range(periods):
-        if i == 0:
-            st, rec = _run_period_jit(st, tonnes, p, key=key, backend=backend)
-        else:
-            st, rec = _step_donated(st, tonnes, p, key, backend)
+    t0, p0 = time.perf_counter(), time.process_time()
+    for _ in range(periods):
+        mine, rec = comp(keep, mine)
         moves += int(rec.moves)
         cells += int(rec.cells.sum())
     return dict(
-        compile_s=t_compile, run_s=time.perf_counter() - t0, moves=moves, cells=cells
+        compile_s=t_compile,
+        run_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - p0,
+        moves=moves,
+        cells=cells,
     )
 
 
 def run_ensemble(bm, dps, cells_per_dp, R, backend):
+    """R replicates in one batched call, as simulate_ensemble() runs fresh states
+    (one copy of the parcel tables, per-replicate buffers donated)."""
     p = flow.FlowParams(**PARAMS)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     st0 = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
     states = batch_states(st0, R)
+    del st0
     tonnes = jnp.full((len(dps),), cells_per_dp * t_cell, jnp.float32)
     keys = jax.random.split(jax.random.key(1), R)
-    t0 = time.perf_counter()
-    comp = _run_period_vmap.lower(states, tonnes, p, keys, backend).compile()
-    t_compile = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    _, rec = comp(states, tonnes, p, keys, backend)
+    comp, keep, t_compile = _compiled_period(states, tonnes, p, keys, backend, True)
+    mine = _split(states)[0]
+    del states
+    t0, p0 = time.perf_counter(), time.process_time()
+    _, rec = comp(keep, mine)
     moves = int(rec.moves.sum())
     return dict(
         compile_s=t_compile,
         run_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - p0,
         moves=moves,
         cells=int(rec.cells.sum()),
     )
@@ -180,8 +200,14 @@ def bracketed(lib, st0, cells_per_dp, fn, c_before, reps=1):
     c_rate = 0.5 * (
         c_before["moves"] / c_before["run_s"] + c_after["moves"] / c_after["run_s"]
     )
+    c_cpu = 0.5 * (
+        c_before["moves"] / c_before["cpu_s"] + c_after["moves"] / c_after["cpu_s"]
+    )
     res["rate"] = res["moves"] / res["run_s"]
     res["vs_c"] = res["rate"] / c_rate / reps
+    # the same ratio in CPU time (less sensitive to other jobs on a shared machine;
+    # for threaded batches it is the work per move, not the throughput)
+    res["vs_c_cpu"] = res["moves"] / res["cpu_s"] / c_cpu / reps
     return res, c_after
 
 
@@ -220,6 +246,53 @@ def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
     return r1 - r0
 
 
+def profile(bm, dps, cells_per_dp, backend, top=12):
+    """Where one period's time goes, from JAX's profiler (XLA:CPU thunk events):
+    ns per void move by operation, and the share of the whole call."""
+    import collections
+    import glob
+    import tempfile
+
+    p = flow.FlowParams(**PARAMS)
+    t_cell = float(bm.cell_tonnes[0, 0, 0])
+    st = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
+    tonnes = jnp.full((len(dps),), cells_per_dp * t_cell, jnp.float32)
+    key = jax.random.key(0)
+    jax.block_until_ready(_run_period_jit(st, tonnes, p, key=key, backend=backend))
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d):
+            t0 = time.perf_counter()
+            _, rec = _run_period_jit(st, tonnes, p, key=key, backend=backend)
+            jax.block_until_ready(rec)
+            wall = time.perf_counter() - t0
+        f = sorted(glob.glob(d + "/**/*.xplane.pb", recursive=True))[-1]
+        data = jax.profiler.ProfileData.from_file(f)
+        ops = collections.Counter()
+        for plane in data.planes:
+            for line in plane.lines:
+                if "XLAEigen" not in line.name and "XLAPjRt" not in line.name:
+                    continue
+                for ev in line.events:
+                    if not ev.name.startswith("ThunkExecutor"):
+                        ops[ev.name] += ev.duration_ns
+    moves = int(rec.moves)
+    rows = [
+        dict(
+            case=f"profile, {backend}, {name}",
+            ns_per_move=ns / moves,
+            share=ns / 1e9 / wall,
+        )
+        for name, ns in ops.most_common(top)
+    ]
+    print(
+        f"\nprofile of one period, {backend}: {moves:,} moves in {wall:.2f} s "
+        f"({wall / moves * 1e9:.0f} ns per move); by XLA operation:"
+    )
+    for r in rows:
+        print(f"  {r['case']:<60}{r['ns_per_move']:8.1f} ns/move {r['share']:6.1%}")
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--full", action="store_true", help="add the 1 M cell row")
@@ -229,6 +302,9 @@ def main():
     ap.add_argument("--no-jax", action="store_true", help="skip the JAX kernel")
     ap.add_argument(
         "--latency", action="store_true", help="only the memory latency rows"
+    )
+    ap.add_argument(
+        "--profile", action="store_true", help="only the per-operation profiles"
     )
     args = ap.parse_args()
     sc = SMALL if args.small else MINE
@@ -264,6 +340,12 @@ def main():
     rows += lat
     if args.latency:
         return
+    if args.profile:
+        for b in ["native"] * native + ["jax"]:
+            rows += profile(bm, dps, 20 if not args.small else 50, b)
+        if args.json:
+            args.json.write_text(json.dumps(dict(info=info, rows=rows), indent=1))
+        return
 
     def show(row):
         rows.append(row)
@@ -271,10 +353,11 @@ def main():
             f"{row['case']:<44}{row.get('compile_s', float('nan')):9.2f}"
             f"{row['run_s']:9.2f}{row['cells']:11,}{row['moves']:14,}"
             f"{row['moves'] / row['run_s'] / 1e6:9.2f}{row.get('vs_c', 1.0):7.2f}"
+            f"{row.get('vs_c_cpu', 1.0):9.2f}"
         )
 
     print(f"{'case':<44}{'compile':>9}{'run s':>9}{'cells':>11}{'moves':>14}"
-          f"{'Mmove/s':>9}{'vs C':>7}")  # fmt: skip
+          f"{'Mmove/s':>9}{'vs C':>7}{'vs C cpu':>9}")  # fmt: skip
     for cpd in one_cells:
         for _ in range(args.repeat):
             n = g.n_drawpoints * cpd
@@ -321,22 +404,35 @@ def main():
     print(
         f"\npeak memory above the loaded process (int32 grid {grid_bytes / 1e6:.0f} MB)"
     )
-    mem_cases = [("one", one_cells[-1], 1, b) for b in ["native"] * native + ["jax"]]
-    mem_cases += [("ensemble", ens_cells, 8, b) for b in ["native"] * native]
-    for case, cpd, RR, b in mem_cases:
-        if b == "jax" and args.no_jax:
-            continue
-        peak = memory_child(case, sc["shape"], sc["n_dp"], cpd, RR, b)
+    for b in ["native"] * native + ["jax"] * (not args.no_jax):
+        peak = memory_child("one", sc["shape"], sc["n_dp"], one_cells[0], 1, b)
         row = dict(
-            case=f"memory, {b}, {case}, R={RR}, {g.n_drawpoints * cpd:,} cells",
+            case=f"memory, {b}, one replicate, {g.n_drawpoints * one_cells[0]:,} cells",
             peak_bytes=peak,
-            per_replicate_bytes=peak / RR,
-            per_replicate_grids=peak / RR / grid_bytes,
+            grids=peak / grid_bytes,
+        )
+        rows.append(row)
+        print(f"{row['case']:<56}{peak / 1e9:6.2f} GB = {row['grids']:5.1f} x grid")
+    if native:
+        # per replicate: the growth of the peak from 2 to 8 replicates (fixed costs
+        # such as compilation, the shared tables and the workers' scratch cancel)
+        p2, p8 = (
+            memory_child("ensemble", sc["shape"], sc["n_dp"], ens_cells, k, "native")
+            for k in (2, 8)
+        )
+        per = (p8 - p2) / 6
+        row = dict(
+            case=f"memory, native, ensemble, per replicate, {n:,} cells",
+            peak_bytes_R2=p2,
+            peak_bytes_R8=p8,
+            per_replicate_bytes=per,
+            per_replicate_grids=per / grid_bytes,
         )
         rows.append(row)
         print(
-            f"{row['case']:<52} {peak / 1e9:6.2f} GB, per replicate "
-            f"{peak / RR / 1e9:6.3f} GB = {peak / RR / grid_bytes:4.2f} x grid"
+            f"{row['case']:<56}{per / 1e9:6.3f} GB = {per / grid_bytes:5.2f} x grid "
+            f"(peak {p2 / 1e9:.2f} GB with 2, {p8 / 1e9:.2f} GB with 8; "
+            f"32 replicates: {(p2 + 30 * per) / 1e9:.1f} GB)"
         )
     if args.json:
         args.json.write_text(json.dumps(dict(info=info, rows=rows), indent=1))
