@@ -63,6 +63,7 @@ nav:
       - Coupled flow: coupled.md
       - Fragmentation during flow: fragmentation_during_flow.md
   - Calibration: calibration.md
+  - Performance: performance.md
   - Data: data.md
   - Input formats: formats.md
   - API reference: api.md
