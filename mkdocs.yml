@@ -65,6 +65,7 @@ nav:
       - Fragmentation during flow: fragmentation_during_flow.md
       - Planning relations and draw control: planning.md
   - Calibration: calibration.md
+  - Performance: performance.md
   - Data: data.md
   - Input formats: formats.md
   - Reliability: reliability.md

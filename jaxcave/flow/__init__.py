@@ -50,7 +50,16 @@ from ._simulate import (
     simulate_ensemble,
     simulate_scan,
 )
-from ._state import AIR, GAP, ROCK, VOID, FlowState, init_state
+from ._state import (
+    AIR,
+    GAP,
+    ROCK,
+    VOID,
+    FlowState,
+    batch_states,
+    init_state,
+    replicate,
+)
 
 __all__ = [
     "AIR",
@@ -70,6 +79,7 @@ __all__ = [
     "PeriodRecord",
     "cave_period",
     "cave_profile",
+    "batch_states",
     "cell_markers",
     "cumulative_dilution",
     "dilution",
@@ -89,6 +99,7 @@ __all__ = [
     "log_capacity_for",
     "make_schedule",
     "marker_recovery",
+    "replicate",
     "movement_zone",
     "native_available",
     "parcel_balance",
