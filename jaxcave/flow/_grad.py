@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import BlockModel, Drawpoints, FlowParams
-from ._state import FlowState
+from ._state import FlowState, replicate
 
 __all__ = ["expected_grad", "score_function_estimate"]
 
@@ -137,11 +137,7 @@ def expected_grad(
     losses, scores = [], []
     for a in range(0, R, bs):
         k = keys[a : a + bs]
-        st0 = (
-            None
-            if states is None
-            else jax.tree.map(lambda x, a=a: x[a : a + bs], states)
-        )
+        st0 = None if states is None else replicate(states, slice(a, a + bs))
         st, hist = simulate_ensemble(
             block_model,
             drawpoints,
@@ -157,7 +153,9 @@ def expected_grad(
         else:
             lo = jnp.stack(
                 [
-                    jnp.asarray(loss(*jax.tree.map(lambda x, i=i: x[i], (st, hist))))
+                    jnp.asarray(
+                        loss(replicate(st, i), jax.tree.map(lambda x, i=i: x[i], hist))
+                    )
                     for i in range(k.shape[0])
                 ]
             )

@@ -20,7 +20,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from .. import io
+from .. import flow, io
 from ..flow import _cave as C
 from ._scenario import ScenarioError, _Reader
 
@@ -279,7 +279,7 @@ def simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend="jax"):
     jax.block_until_ready(run.history)
     balance = [
         C.parcel_balance(
-            jax.tree.map(lambda x, r=r: x[r], run.state),
+            flow.replicate(run.state, r),
             jax.tree.map(lambda x, r=r: x[r], run.cave),
         )
         for r in range(R)

@@ -325,13 +325,15 @@ def check_flow_states(states, history, initial, periods_done: int, *,
     and the history; voids in flight on VOID cells; every float finite; with
     ``parcels_fixed`` (flow-only runs), the parcels' properties unchanged.
     """
-    from ..flow._state import ROCK, VOID
+    from ..flow._state import ROCK, SHARED_FIELDS, VOID, replicate
 
     names = [f for f in type(initial).__dataclass_fields__ if f != "geometry"]
     lead = np.shape(states.grid)[0]
     for f in names:
         a, w = np.asarray(getattr(states, f)), np.asarray(getattr(initial, f))
-        if a.shape != (lead, *w.shape) or a.dtype != w.dtype:
+        # the parcel tables every replicate shares may be kept as one copy
+        shared_ok = f in SHARED_FIELDS and a.shape == w.shape
+        if (a.shape != (lead, *w.shape) and not shared_ok) or a.dtype != w.dtype:
             raise ValueError(
                 f"state {f}: shape {a.shape} {a.dtype}, expected "
                 f"{(lead, *w.shape)} {w.dtype}"
@@ -352,7 +354,7 @@ def check_flow_states(states, history, initial, periods_done: int, *,
     if np.any(np.asarray(history.tonnes) < 0) or np.any(np.asarray(history.cells) < 0):
         raise ValueError("history: negative tonnes or cells")
     for r in range(lead):
-        s = jax.tree.map(lambda x, r=r: np.asarray(x)[r], states)
+        s = jax.tree.map(np.asarray, replicate(states, r))
         where = f"replicate {r}: " if lead > 1 else ""
         if int(s.period) != periods_done:
             raise ValueError(f"{where}period {int(s.period)}, expected {periods_done}")

@@ -28,7 +28,6 @@ import json
 import warnings
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -285,7 +284,7 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     de = np.stack(
         [
             flow.dilution_entry(
-                jax.tree.map(lambda x, r=r: x[r], result.states),
+                flow.replicate(result.states, r),
                 diluent,
                 plan["column_t"],
             )
@@ -399,7 +398,7 @@ def _laubscher(inp, result, drawn, plan, spec) -> dict:
                          for r in range(R)]))  # fmt: skip
     h_iz = [
         planning.interaction_height(
-            flow.movement_zone(jax.tree.map(lambda x, r=r: x[r], result.states)),
+            flow.movement_zone(flow.replicate(result.states, r)),
             inp.drawpoints.cells,
             bm.cell_size,
         )

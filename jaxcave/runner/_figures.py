@@ -89,9 +89,7 @@ def material_codes(inputs: FlowInputs, fields: dict, states=None) -> tuple:
     before = np.where(cave & air, _AIR, before)
     after = np.asarray(fields["material_final"]).copy()
     if states is not None:
-        import jax
-
-        cm = np.asarray(flow.cell_markers(jax.tree.map(lambda x: x[0], states)))
+        cm = np.asarray(flow.cell_markers(flow.replicate(states, 0)))
         after = np.where(cm == flow.ROCK, _ROCK, after)
         after = np.where(cm == flow.AIR, _AIR, after)
         after = np.where((cm == flow.VOID) | (cm == flow.GAP), _EMPTY, after)
@@ -354,12 +352,11 @@ def _grade_tonnage(plt, inputs, states):
     """Grade-tonnage curves of what was drawn (replicate 0): for each cut-off
     grade, the tonnes drawn at or above it (per drawpoint and for the mine) and
     the mean grade of those tonnes (mine). Cells of unknown grade are left out."""
-    import jax
 
     from .. import flow
     from ._sparse import known_name
 
-    st = jax.tree.map(lambda x: x[0], states)
+    st = flow.replicate(states, 0)
     log = flow.extraction_log(st)
     names = tuple(inputs.block_model.attributes)
     attrs = np.asarray(st.parcel_attributes)

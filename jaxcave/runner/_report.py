@@ -251,7 +251,6 @@ def drawpoint_summary(
         percentiles: reported for ensembles (R > 1).
         half_width: the draw column's half-width in cells.
     """
-    import jax
 
     from .. import flow
 
@@ -283,7 +282,7 @@ def drawpoint_summary(
         de = np.stack(
             [
                 flow.dilution_entry(
-                    jax.tree.map(lambda x, r=r: x[r], states),
+                    flow.replicate(states, r),
                     list(inputs.diluent_ids),
                     col,
                 )
