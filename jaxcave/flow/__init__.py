@@ -41,6 +41,7 @@ from ._state import (
     batch_states,
     init_state,
     replicate,
+    replicate_axes,
 )
 
 __all__ = [
@@ -68,6 +69,7 @@ __all__ = [
     "log_capacity_for",
     "make_schedule",
     "replicate",
+    "replicate_axes",
     "movement_zone",
     "native_available",
     "run_period",

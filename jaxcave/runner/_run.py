@@ -360,8 +360,9 @@ def run_fields(result: RunResult) -> dict[str, np.ndarray]:
     safe = np.where(full, cm, 0)
     nz = bm.shape[2]
     z0, h = inp.table.origin_m[2], inp.table.cell_size_m
-    iez = jax.vmap(flow.extraction_zone)(st)
-    imz = jax.vmap(flow.movement_zone)(st)
+    axes = (flow.replicate_axes(st),)  # the shared parcel tables have no replicate axis
+    iez = jax.vmap(flow.extraction_zone, in_axes=axes)(st)
+    imz = jax.vmap(flow.movement_zone, in_axes=axes)(st)
     out = {
         "material": np.asarray(bm.material),
         "d50_m": np.asarray(bm.d50),

@@ -460,11 +460,12 @@ struct Replicate {
   }
 };
 
-// Scratch memory of a worker: the working copy of the grid and the d50 table, in
-// transparent huge pages. Every move reads a new plane of the grid (a random access
-// over tens of MB): with 4 KB pages each one also misses the TLB, which doubles its
-// cost; XLA's buffers are not in huge pages (numpy's, which the plain C loop uses,
-// are). Kept between calls in a pool, so a batch reuses them.
+// Scratch memory of a worker: the working copy of the grid, the distance gained by
+// position and the d50 table, in transparent huge pages where the system allows
+// (madvise). Every move reads a new plane of the grid, a random access over tens of
+// MB; huge pages spare most TLB misses there (XLA's buffers are not in huge pages,
+// numpy's, which the plain C loop uses, are). Kept between calls in a pool, so a
+// batch reuses them.
 struct Scratch {
   void* p = nullptr;
   size_t bytes = 0;
