@@ -188,14 +188,19 @@ def simulate_ensemble(
             count by repeating the first keys; the padding is dropped) and each
             device runs ``vmap`` of the period on its own replicates
             (``jax.shard_map``, no communication). With one device this is the
-            plain vmapped call. ``"native"``: the replicates of a period run on a
-            thread pool (one per CPU core), on the host.
+            plain vmapped call. ``"native"``: the replicates of a period run in one
+            custom call on a thread pool (one thread per CPU core,
+            ``$JAXCAVE_FLOW_THREADS`` caps it).
 
     Returns:
         The batched final states and histories (leading axis R; sharded over the
-        mesh when it has several devices). Integer results (cell moves, markers,
-        the extraction log) are identical to the unsharded run; floats agree to a
-        few ulp (XLA may vectorise a batch differently per device).
+        mesh when it has several devices). The parcel tables every replicate shares
+        (material, density, d50, attributes) are kept as one copy, without the
+        replicate axis; ``flow.replicate(states, r)`` is replicate ``r`` and
+        ``flow.replicate_axes(states)`` the ``vmap`` axes of the batch. Integer
+        results (cell moves, markers, the extraction log) are identical to the
+        unsharded run; floats agree to a few ulp (XLA may vectorise a batch
+        differently per device).
     """
     sched = make_schedule(drawpoints, schedule)
     backend = resolve_backend(backend)
