@@ -59,6 +59,7 @@ from ._state import (
     batch_states,
     init_state,
     replicate,
+    replicate_axes,
 )
 
 __all__ = [
@@ -100,6 +101,7 @@ __all__ = [
     "make_schedule",
     "marker_recovery",
     "replicate",
+    "replicate_axes",
     "movement_zone",
     "native_available",
     "parcel_balance",
