@@ -63,7 +63,11 @@ def markers():
     )
     obs = M.synthetic_recoveries(truth, cid)
     keys = jax.random.split(jax.random.key(7), 24)
-    vm = jax.jit(jax.vmap(lambda s: M.marker_recovery(s, cid)))
+
+    def vm(sts):  # the shared parcel tables have no replicate axis
+        one = lambda s: M.marker_recovery(s, cid)  # noqa: E731
+        return jax.vmap(one, in_axes=(flow.replicate_axes(sts),))(sts)
+
     rows = []
     for n in (1.5, 4.0, 12.0):
         sts, _ = flow.simulate_ensemble(

@@ -33,6 +33,11 @@ BACKENDS = [
 ]
 
 
+def _vmap_states(fn, st, h):
+    """vmap over an ensemble's replicates (its shared parcel tables have no axis)."""
+    return jax.vmap(fn, in_axes=(flow.replicate_axes(st), 0))(st, h)
+
+
 def _column(H, half, d50=1.0):
     n = 2 * half + 1
     mat = np.zeros((n, n, H + 1), np.int32)
@@ -159,7 +164,7 @@ def test_expected_grad_matches_crn_finite_differences(backend):
             progress=False,
             backend=backend,
         )
-        return np.asarray(jax.vmap(_waste)(st, h))
+        return np.asarray(_vmap_states(_waste, st, h))
 
     diff = (losses(n0 + dn) - losses(n0 - dn)) / (2 * dn)  # same keys: CRN
     fd, se_fd = diff.mean(), diff.std(ddof=1) / np.sqrt(R)
@@ -259,7 +264,7 @@ def test_expected_grad_batches_numpy_losses_and_resume_agree():
     )
     got = flow.expected_grad(_waste, p, keys, bm, dps, sched[1:], states=st1)
     manual = flow.score_function_estimate(
-        jax.vmap(_waste)(st2, h2), st2.score - st1.score
+        _vmap_states(_waste, st2, h2), st2.score - st1.score
     )
     np.testing.assert_allclose(float(got[1].n), float(manual[1][0]), rtol=1e-12)
     assert np.all(np.abs(np.asarray(st1.score[:, 0])) > 0)  # something subtracted

@@ -52,7 +52,11 @@ def test_synthetic_mine_metrics_single_out_the_true_n(truth):
     bm, dps, sched = _mine()
     obs = M.synthetic_recoveries(truth, CID)
     keys = jax.random.split(jax.random.key(7), 24)
-    vm = jax.jit(jax.vmap(lambda s: M.marker_recovery(s, jnp.asarray(CID))))
+
+    def vm(sts):  # the shared parcel tables have no replicate axis
+        one = lambda s: M.marker_recovery(s, jnp.asarray(CID))  # noqa: E731
+        return jax.vmap(one, in_axes=(flow.replicate_axes(sts),))(sts)
+
     out = {}
     for n in (4.0, 12.0):
         sts, _ = flow.simulate_ensemble(

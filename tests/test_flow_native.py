@@ -26,6 +26,7 @@ import test_flow_rule as rule
 import test_flow_simulate as sim
 from scipy import stats
 
+import jaxcave
 from jaxcave import flow
 from jaxcave.flow import _native
 from jaxcave.flow._simulate import _run_period_vmap, _vmapped
@@ -229,22 +230,31 @@ def test_no_callback_and_in_place_under_jit_scan_vmap():
     st = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
     p = flow.FlowParams(4.0, 1.0)
     t = jnp.asarray(sched[0])
-    txt = str(
-        jax.make_jaxpr(
-            lambda s: flow.run_period(s, t, p, key=jax.random.key(0), backend="native")
-        )(st)
-    )
-    assert "ffi_call" in txt and "callback" not in txt
-    states = batch_states(st, 3)
-    assert states.parcel_d50.shape == st.parcel_d50.shape  # one copy
-    keys = jax.random.split(jax.random.key(0), 3)
-    hlo = (
-        jax.jit(
-            lambda s, k: _vmapped(s, t, p, k, "native"),
+    # the input checks (equinox.error_if) raise through a callback that runs only
+    # on an error; with them switched off the period is the custom call alone
+    # (the switch applies to functions traced from then on: clear the trace caches
+    # on the way in and out, so no other test reuses the unchecked trace)
+    jax.clear_caches()
+    with jaxcave.jit_checks(False):
+        txt = str(
+            jax.make_jaxpr(
+                lambda s: flow.run_period(
+                    s, t, p, key=jax.random.key(0), backend="native"
+                )
+            )(st)
         )
-        .lower(states, keys)
-        .as_text()
-    )
+        states = batch_states(st, 3)
+        keys = jax.random.split(jax.random.key(0), 3)
+        hlo = (
+            jax.jit(
+                lambda s, k: _vmapped(s, t, p, k, "native"),
+            )
+            .lower(states, keys)
+            .as_text()
+        )
+    jax.clear_caches()
+    assert "ffi_call" in txt and "callback" not in txt
+    assert states.parcel_d50.shape == st.parcel_d50.shape  # one copy
     assert hlo.count("jaxcave_flow_period") == 1  # one batched call, no loop
     assert "callback" not in hlo
 

@@ -126,7 +126,7 @@ def test_coupled_stress_fields_equal_an_independent_ca_stress(coupled):
         )
         return np.where(np.asarray(flow.cell_markers(state)) >= 0, r.stress_Pa, np.nan)
 
-    final = jax.tree.map(lambda x: x[0], res.states)
+    final = flow.replicate(res.states, 0)
     s1 = sigma(final)
     s0 = sigma(flow.init_state(inputs.block_model, inputs.drawpoints))
     vti = io.read_vti(out / "fields" / "blocks.vti")["cell_data"]

@@ -9,7 +9,6 @@ import shutil
 import warnings
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -69,9 +68,7 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
         assert float(r["column_t"]) == pytest.approx(col[d], rel=1e-14)
         t = np.asarray(res.history.tonnes)[:, :, d].sum(axis=1)  # (R,)
         de = [
-            flow.dilution_entry(
-                jax.tree.map(lambda x, i=i: x[i], res.states), dil, col
-            )[d]
+            flow.dilution_entry(flow.replicate(res.states, i), dil, col)[d]
             for i in range(2)
         ]
         hod = 100 * t / col[d]

@@ -146,9 +146,8 @@ def test_grades_leave_missing_assays_out(sparse_run):
 
     sc = runner.load_scenario(SPARSE / "sparse.toml")
     res = runner.simulate_scenario(runner.build_inputs(sc), progress=False)
-    import jax
 
-    log = flow.extraction_log(jax.tree.map(lambda x: x[0], res.states))
+    log = flow.extraction_log(flow.replicate(res.states, 0))
     cells = _independent_cells()
     with open(sparse_run / "drawpoint_summary.csv", newline="") as f:
         rows = {r["drawpoint"]: r for r in csv.DictReader(f)}

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import BlockModel, Drawpoints, FlowParams
-from ._state import FlowState, replicate
+from ._state import FlowState, replicate, replicate_axes
 
 __all__ = ["expected_grad", "score_function_estimate"]
 
@@ -149,7 +149,7 @@ def expected_grad(
             backend=backend,
         )
         if vmap_loss:
-            lo = jax.vmap(loss)(st, hist)
+            lo = jax.vmap(loss, in_axes=(replicate_axes(st), 0))(st, hist)
         else:
             lo = jnp.stack(
                 [

@@ -30,6 +30,7 @@ import numpy as np
 
 from ._markers import marker_recovery
 from ._model import FlowParams
+from ._state import replicate_axes
 
 __all__ = ["MarkerFit", "lateral_reach", "fit_recoveries"]
 
@@ -139,7 +140,10 @@ def fit_recoveries(
     R = keys.shape[0]
     lo, hi = (float(v) for v in n_bounds)
     hist, by = [], {}
-    vm = jax.jit(jax.vmap(lambda s: marker_recovery(s, jnp.asarray(cid))))
+
+    def vm(sts):  # the shared parcel tables have no replicate axis
+        one = lambda s: marker_recovery(s, jnp.asarray(cid))  # noqa: E731
+        return jax.vmap(one, in_axes=(replicate_axes(sts),))(sts)
 
     for thr in thresholds:
         n = float(n0)
@@ -172,7 +176,7 @@ def fit_recoveries(
             backend=backend,
             progress=False,
         )
-        s_rep = np.asarray(jax.vmap(stat)(sts, h))
+        s_rep = np.asarray(jax.vmap(stat, in_axes=(replicate_axes(sts), 0))(sts, h))
         frac = np.asarray(vm(sts)["recovered"]).mean(axis=1)
         # dE[S]/dn at the fit: the inverse-variance weighted mean of the gradient
         # estimates within 1.5 of it (one estimate alone is too noisy to divide by)
