@@ -877,7 +877,6 @@ def simulate_cave(
     Returns:
         A :class:`CaveRun`.
     """
-    from tqdm import tqdm
 
     from ._native import resolve_backend
 
@@ -885,21 +884,11 @@ def simulate_cave(
     sched, shapes, st = _prepare(block_model, drawpoints, schedule, shapes, spec)
     cv = init_cave_state(st)
     initial = record_cave(st, cv, 0, 0, 0, True)
-    dt = st.parcel_density.dtype
-    recs, crecs = [], []
-    for p in tqdm(
-        range(sched.shape[0]),
-        desc="cave periods",
-        disable=None if progress is None else not progress,
-    ):
-        mask = None if shapes is None or p >= shapes.shape[0] else shapes[p]
-        st, cv, rec, crec = _period_jit(
-            st, cv, mask, jnp.asarray(sched[p], dt), params, spec, key, backend
-        )
-        recs.append(rec)
-        crecs.append(crec)
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
-    return CaveRun(st, cv, stack(recs), stack(crecs), initial)
+
+    def step(st, cv, mask, tonnes):
+        return _period_jit(st, cv, mask, tonnes, params, spec, key, backend)
+
+    return _run_periods(step, st, cv, sched, shapes, progress, initial, axis=0)
 
 
 def simulate_cave_ensemble(
@@ -918,7 +907,6 @@ def simulate_cave_ensemble(
     native backend runs the replicates of a draw on its thread pool). Replicate
     ``r`` equals ``simulate_cave(..., key=keys[r])``. Results have a leading
     replicate axis R (histories ``(R, P, ...)``)."""
-    from tqdm import tqdm
 
     from ._native import resolve_backend
 
@@ -933,7 +921,20 @@ def simulate_cave_ensemble(
         lambda x: jnp.broadcast_to(x, (R, *x.shape)), t
     )
     st, cv = bcast(st0), bcast(cv0)
-    dt = st0.parcel_density.dtype
+
+    def step(st, cv, mask, tonnes):
+        return _period_vmap(st, cv, mask, tonnes, params, spec, keys, backend)
+
+    return _run_periods(step, st, cv, sched, shapes, progress, initial, axis=1)
+
+
+def _run_periods(step, st, cv, sched, shapes, progress, initial, axis) -> CaveRun:
+    """The period loop of both drivers: period ``p`` draws ``sched[p]`` after the
+    cave steps with shape ``p`` (if any); records stacked on ``axis`` (the period
+    axis: 0 for one run, 1 behind the replicate axis of an ensemble)."""
+    from tqdm import tqdm
+
+    dt = st.parcel_density.dtype
     recs, crecs = [], []
     for p in tqdm(
         range(sched.shape[0]),
@@ -941,10 +942,8 @@ def simulate_cave_ensemble(
         disable=None if progress is None else not progress,
     ):
         mask = None if shapes is None or p >= shapes.shape[0] else shapes[p]
-        st, cv, rec, crec = _period_vmap(
-            st, cv, mask, jnp.asarray(sched[p], dt), params, spec, keys, backend
-        )
+        st, cv, rec, crec = step(st, cv, mask, jnp.asarray(sched[p], dt))
         recs.append(rec)
         crecs.append(crec)
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a, axis=1), *xs)  # noqa: E731
+    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a, axis=axis), *xs)  # noqa: E731
     return CaveRun(st, cv, stack(recs), stack(crecs), initial)
