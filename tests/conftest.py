@@ -14,15 +14,14 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 import pytest  # noqa: E402
 
 
-@pytest.fixture
-def quiet_demo(tmp_path):
-    """The bundled scenario folder copied to tmp_path with figures and fields off
-    (report-only runs); returns the path of its demo.toml."""
+def copy_quiet_demo(folder):
+    """Copy the bundled scenario folder to ``folder / "sc"`` with figures and fields
+    off (report-only runs); returns the path of its demo.toml."""
     import shutil
 
     from jaxcave import runner
 
-    sc = tmp_path / "sc"
+    sc = folder / "sc"
     shutil.copytree(runner.bundled_scenario_path().parent, sc)
     toml = sc / "demo.toml"
     toml.write_text(
@@ -31,3 +30,9 @@ def quiet_demo(tmp_path):
         .replace("fields = true", "fields = false")
     )
     return toml
+
+
+@pytest.fixture
+def quiet_demo(tmp_path):
+    """The bundled scenario, report-only, in tmp_path (:func:`copy_quiet_demo`)."""
+    return copy_quiet_demo(tmp_path)

@@ -320,17 +320,10 @@ def _interrupt_after(monkeypatch, n):
 @pytest.fixture(scope="module")
 def interrupted(tmp_path_factory):
     """A scenario and a checkpoint after 2 of its 6 periods."""
-    from jaxcave import runner
+    from conftest import copy_quiet_demo
 
     base = tmp_path_factory.mktemp("ck")
-    sc = base / "sc"
-    shutil.copytree(runner.bundled_scenario_path().parent, sc)
-    toml = sc / "demo.toml"
-    toml.write_text(
-        toml.read_text()
-        .replace("figures = true", "figures = false")
-        .replace("fields = true", "fields = false")
-    )
+    toml = copy_quiet_demo(base)
     out = base / "out"
     mp = pytest.MonkeyPatch()
     _interrupt_after(mp, 1)
