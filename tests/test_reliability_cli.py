@@ -171,7 +171,7 @@ def test_no_space_left_names_the_file(quiet_demo, tmp_path, capsys, monkeypatch)
     def full(path, columns):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr("jaxcave.runner._run.write_csv", full)
+    monkeypatch.setattr("jaxcave.runner._outputs.write_csv", full)
     out = tmp_path / "out"
     rc, err = _run(capsys, "run", quiet_demo, "--out", out, "--no-progress")
     assert rc == 2

@@ -1,4 +1,4 @@
-"""Coupled flow: stress during draw and fragmentation during flow (issue 5)."""
+"""Coupled flow: stress during draw and fragmentation during flow."""
 
 # --- stress during draw and the driver (Engineer S) ---
 from ._calibrate import (

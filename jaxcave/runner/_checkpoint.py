@@ -25,9 +25,17 @@ of every input file, the seed, the replicates, the periods) are refused with one
 line naming the file. The checkpoint is removed when the run's outputs are
 complete.
 
-Coupled scenarios (a ``[coupling]`` table) save every replicate's
-:class:`jaxcave.coupled.CoupledResult` so far (flow and fragmentation states,
-history, stress readings, reports) and resume with
+Flow-only and coupled runs (a ``[coupling]`` table) write the same file through
+the same path (:meth:`Checkpoint.save_run`, :meth:`Checkpoint.load_run`): the
+leaves are ``(states, history, coupled)``, the flow states batched over
+replicates, their history ``(R, periods_done, ...)`` and, for coupled runs, the
+rest of every replicate's :class:`jaxcave.coupled.CoupledResult` (fragmentation
+state, stress readings, BCCM reports, timings; nothing for flow-only runs). Both
+are validated the same way: the flow part by :func:`check_flow_states`, the
+coupled part by :func:`check_coupled_parts` (shapes, dtypes, finiteness, the
+reading periods, the fragmentation state against the block model). The identity
+(:func:`run_identity`) names the kind of run too, so a coupled run never resumes
+a flow-only checkpoint. A coupled run resumes with
 :func:`jaxcave.coupled.simulate_coupled`'s ``resume``; with stress and
 fragmentation, ``K`` must be a multiple of the stress interval.
 """
@@ -45,9 +53,17 @@ import jax
 import numpy as np
 
 from .._fs import OutputError, exclusive_file
-from ._scenario import ScenarioError
+from ..flow._state import ROCK, SHARED_FIELDS, VOID, replicate
+from ._errors import ScenarioError
+from ._scenario import Scenario
 
-__all__ = ["Checkpoint", "checkpoint_dir", "check_flow_states"]
+__all__ = [
+    "Checkpoint",
+    "checkpoint_dir",
+    "check_coupled_parts",
+    "check_flow_states",
+    "run_identity",
+]
 
 FORMAT = 2
 MAGIC = b"JAXCAVE-CHECKPOINT\n"
@@ -55,6 +71,29 @@ FILE = "checkpoint.jxc"
 _TMP = ".tmp-"
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 _DIRFLAGS = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | _NOFOLLOW
+
+
+def run_identity(
+    scenario: Scenario,
+    *,
+    kind: str,
+    seed: int,
+    replicates: int,
+    periods: int,
+    backend: str,
+) -> dict:
+    """What a resumed run must share with the run that wrote the checkpoint: the
+    SHA-256 of every input file, the kind of run (``"flow"`` or ``"coupled"``),
+    the seed, the replicates, the periods and the flow kernel (another kernel
+    draws other cells)."""
+    return {
+        "inputs": scenario.input_sha256(),
+        "run": kind,
+        "seed": seed,
+        "replicates": replicates,
+        "periods": periods,
+        "backend": backend,
+    }
 
 
 def checkpoint_dir(out: str | Path) -> Path:
@@ -69,8 +108,9 @@ class Checkpoint:
     Args:
         out: the run's output folder (the checkpoint is its hidden sibling).
         every: periods per chunk (>= 1).
-        identity: what a resumed run must match (input hashes, seed, replicates,
-            periods); stored in the header.
+        identity: what a resumed run must match (:func:`run_identity`: input
+            hashes, kind of run, seed, replicates, periods, kernel); stored in the
+            header.
     """
 
     def __init__(self, out: str | Path, every: int, identity: dict):
@@ -282,6 +322,54 @@ class Checkpoint:
                 raise self._damaged(str(e)) from None
         return tree, done
 
+    # ------------------------------------------------------------ a run's state
+    def save_run(self, states, history, coupled, periods_done: int) -> None:
+        """Save a run after ``periods_done`` periods: ``states`` (batched, leading
+        axis R), ``history`` (``(R, periods_done, ...)``) and ``coupled`` (None for
+        a flow-only run, else one :class:`jaxcave.coupled.CoupledResult` per
+        replicate with its ``state`` and ``history`` left out)."""
+        self.save((states, history, coupled), periods_done)
+
+    def load_run(
+        self,
+        initial,
+        template,
+        *,
+        parcels_fixed: bool = True,
+        check_coupled=None,
+    ):
+        """Load what :meth:`save_run` wrote and check it is a state this run can
+        reach: the flow part with :func:`check_flow_states` from ``initial`` (the
+        unbatched :func:`jaxcave.flow.init_state`), the coupled part with
+        ``check_coupled(coupled, periods_done)`` (:func:`check_coupled_parts`).
+
+        Args:
+            initial: the run's initial flow state.
+            template: ``(states, history, coupled)`` of the saved structure,
+                dtypes and ranks (shapes grow with the periods done).
+            parcels_fixed: the parcels' properties cannot change (no
+                fragmentation).
+            check_coupled: validator of the coupled part, or None.
+
+        Returns ``(states, history, coupled, periods_done)``. Raises
+        :class:`ScenarioError` naming the file (one line) when there is no
+        checkpoint, or it is damaged, of another format or of another run.
+        """
+        if not self.exists():
+            raise ScenarioError(
+                self.dir, "--resume: no checkpoint of this output folder to resume"
+            )
+
+        def validate(tree, done):
+            states, history, coupled = tree
+            check_flow_states(states, history, initial, done,
+                              parcels_fixed=parcels_fixed)  # fmt: skip
+            if check_coupled is not None:
+                check_coupled(coupled, done)
+
+        (states, history, coupled), done = self.load(template, validate=validate)
+        return states, history, coupled, done
+
     def remove(self) -> None:
         """Delete the checkpoint file (and this run's temporary files) and the
         folder when that leaves it empty; nothing else is touched."""
@@ -325,8 +413,6 @@ def check_flow_states(states, history, initial, periods_done: int, *,
     and the history; voids in flight on VOID cells; every float finite; with
     ``parcels_fixed`` (flow-only runs), the parcels' properties unchanged.
     """
-    from ..flow._state import ROCK, SHARED_FIELDS, VOID, replicate
-
     names = [f for f in type(initial).__dataclass_fields__ if f != "geometry"]
     lead = np.shape(states.grid)[0]
     for f in names:
@@ -406,3 +492,89 @@ def check_flow_states(states, history, initial, periods_done: int, *,
         d50 = s.parcel_d50[g[g >= 0]]
         if not np.all(np.isfinite(d50) & (d50 > 0)):
             raise ValueError(f"{where}state parcel_d50: not finite and > 0")
+
+
+# ---------------------------------------------------------------------------
+# the contents: the coupled part of a run this run can reach
+
+# CoupledResult fields and how their leading axis grows: with the periods done,
+# with the stress readings (1 + periods // interval), or not at all
+_PER_PERIOD = ("frag_report",)
+_PER_READING = ("probes", "load_balance", "stress_fields", "grids")
+_FIXED = ("frag_state", "timings")
+
+
+def check_coupled_parts(parts, template, initial, periods_done: int, *,
+                        interval: int | None) -> None:  # fmt: skip
+    """Raise ``ValueError`` unless ``parts`` (one per replicate: a
+    :class:`jaxcave.coupled.CoupledResult` without ``state`` and ``history``) fit a
+    coupled run from ``initial`` after ``periods_done`` periods.
+
+    ``template`` is one such part of a run of this scenario (any number of
+    periods): it gives every leaf's dtype and its shape past the leading axis,
+    and where the run writes NaN (a drawpoint that drew nothing). Checks: the
+    number of replicates; every leaf's dtype and shape (the reports
+    ``(periods_done, ...)``, the stress readings ``(1 + periods_done //
+    interval, ...)``, the fragmentation state and timings as the template's);
+    no infinite value, and NaN only where the template has NaN; the reading
+    periods ``0, interval, 2 interval, ...`` and the cumulative tonnes at them
+    non-decreasing; stress-time and tonnes >= 0; the initial d50 of the
+    fragmentation state that of the block model.
+    """
+    if not isinstance(parts, list | tuple) or not parts:
+        raise ValueError("coupled part: missing")
+    readings = None if interval is None else 1 + periods_done // interval
+    d50 = np.asarray(initial.parcel_d50)
+    for r, part in enumerate(parts):
+        where = f"replicate {r}: " if len(parts) > 1 else ""
+        for group, lead in (
+            (_PER_PERIOD, periods_done),
+            (_PER_READING, readings),
+            (_FIXED, None),
+        ):
+            for name in group:
+                _check_like(f"{where}{name}", getattr(part, name),
+                            getattr(template, name), lead)  # fmt: skip
+        pr = part.probes
+        if pr is not None:
+            want = np.arange(readings) * interval
+            if not np.array_equal(np.asarray(pr.period), want):
+                raise ValueError(
+                    f"{where}probes period: {np.asarray(pr.period).tolist()}, "
+                    f"expected {want.tolist()}"
+                )
+            if np.any(np.diff(np.asarray(pr.mass_drawn_t)) < 0):
+                raise ValueError(f"{where}probes mass_drawn_t: decreasing")
+        fs = part.frag_state
+        if fs is not None:
+            if np.any(np.asarray(fs.stress_time) < 0):
+                raise ValueError(f"{where}frag_state stress_time: negative")
+            if not np.array_equal(np.asarray(fs.d50_initial), d50, equal_nan=True):
+                raise ValueError(f"{where}frag_state d50_initial: changed")
+        rep = part.frag_report
+        if rep is not None and np.any(np.asarray(rep["tonnes"]) < 0):
+            raise ValueError(f"{where}frag_report tonnes: negative")
+        if any(float(v) < 0 for v in part.timings.values()):
+            raise ValueError(f"{where}timings: negative")
+
+
+def _check_like(name: str, got, want, lead: int | None) -> None:
+    """``got`` has ``want``'s structure (the loader guarantees it), dtypes and
+    shapes (leading axis ``lead`` unless None), no inf, NaN only where ``want``
+    has NaN."""
+    if (got is None) != (want is None):
+        raise ValueError(f"{name}: {'missing' if got is None else 'unexpected'}")
+    paths = jax.tree_util.tree_flatten_with_path(got)[0]
+    for (path, a), w in zip(paths, jax.tree.leaves(want), strict=True):
+        a, w = np.asarray(a), np.asarray(w)
+        leaf = name + jax.tree_util.keystr(path)
+        shape = w.shape if lead is None or w.ndim == 0 else (lead, *w.shape[1:])
+        if a.dtype != w.dtype or a.shape != shape:
+            raise ValueError(
+                f"{leaf}: shape {a.shape} {a.dtype}, expected {shape} {w.dtype}"
+            )
+        if a.dtype.kind in "fc":
+            if np.any(np.isinf(a)):
+                raise ValueError(f"{leaf}: infinite")
+            if np.any(np.isnan(a)) and not np.any(np.isnan(w)):
+                raise ValueError(f"{leaf}: not finite")

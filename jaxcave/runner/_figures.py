@@ -14,12 +14,14 @@ their mean grade, per drawpoint and for the mine), ``drawn_vs_scheduled.png``
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
-from matplotlib.ticker import MaxNLocator
 
+from .. import flow
 from ._inputs import FlowInputs
+from ._sparse import known_name
 
 __all__ = ["write_figures", "section_and_plan"]
 
@@ -68,6 +70,8 @@ def _show(ax, inputs, field, j, k, view, **kw):
     im = ax.imshow(img, origin="lower", extent=ext, interpolation="nearest", **kw)
     ax.set_xlabel(_names(inputs)[0])
     ax.set_ylabel(yl)
+    from matplotlib.ticker import MaxNLocator  # matplotlib: only when drawing
+
     ax.xaxis.set_major_locator(MaxNLocator(5))
     return im
 
@@ -81,7 +85,6 @@ def material_codes(inputs: FlowInputs, fields: dict, states=None) -> tuple:
     """Material ids before and after the draw with the cells that hold no material
     coded ``-1`` solid rock, ``-2`` air, ``-3`` empty (a void or an air gap left by
     the draw); after the draw from replicate 0 of ``states``."""
-    from .. import flow
 
     bm = inputs.block_model
     cave, air = np.asarray(bm.cave), np.asarray(bm.air)
@@ -166,8 +169,6 @@ def write_figures(
         states: the final states (batched): adds the grade-tonnage curves and
             tells solid rock, air and empty cells apart after the draw.
     """
-    import warnings
-
     with warnings.catch_warnings():
         # a drawpoint that drew nothing has NaN dilution and grades (gaps in the
         # curves, '-' on the maps): expected, not worth a warning
@@ -353,9 +354,6 @@ def _grade_tonnage(plt, inputs, states):
     grade, the tonnes drawn at or above it (per drawpoint and for the mine) and
     the mean grade of those tonnes (mine). Cells of unknown grade are left out."""
 
-    from .. import flow
-    from ._sparse import known_name
-
     st = flow.replicate(states, 0)
     log = flow.extraction_log(st)
     names = tuple(inputs.block_model.attributes)
@@ -423,6 +421,8 @@ def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt):
                     textcoords="offset points", fontsize=6)  # fmt: skip
     ax.set_xlabel(_names(inputs)[0])
     ax.set_ylabel(_names(inputs)[1])
+    from matplotlib.ticker import MaxNLocator  # matplotlib: only when drawing
+
     ax.xaxis.set_major_locator(MaxNLocator(5))
     del t
     return im
@@ -462,8 +462,6 @@ def _hod_maps(plt, inputs, summary):
 def _dilution_entry_map(ax, inputs, summary):
     de = summary.per_replicate["dilution_entry_pct"]  # (R, D)
     R = de.shape[0]
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: no entry yet
         v = np.nanmean(de, axis=0)

@@ -11,12 +11,18 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from .. import flow, io
 from ..io._block_model import DENSITY_RANGE_KG_M3, MASSFLOW_NUMERIC
+from ._cave import CaveInputs, build_cave
+from ._columns import column, first_bad
+from ._coupling import build_coupling
+from ._draw_control import apply_draw_control
+from ._errors import ScenarioError
 from ._footprints import drawpoint_footprints
-from ._scenario import Scenario, ScenarioError
+from ._scenario import Scenario
 from ._sparse import SparseFill, fill_absent, grade_attributes
 
 __all__ = ["CoupledModels", "FlowInputs", "build_inputs"]
@@ -69,7 +75,7 @@ class FlowInputs:
     draw_control: dict | None = None
     sparse: SparseFill | None = None
     grade_gaps: tuple[str, ...] = ()
-    cave: object = None  # [cave]: jaxcave.runner._cave.CaveInputs, or None
+    cave: CaveInputs | None = None  # [cave]: the cave shapes per period
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -90,33 +96,8 @@ class CoupledModels:
     parameters: dict
 
 
-def _column(table: io.BlockModelTable, name: str, scenario: Scenario, field: str):
-    """Find a block-model column by name (exact, else case-insensitive)."""
-    if name in table.attributes:
-        return name
-    matches = [c for c in table.attributes if c.lower() == name.lower()]
-    if len(matches) == 1:
-        return matches[0]
-    raise ScenarioError(
-        scenario.path,
-        f"no such column in {Path(table.path).name} (its columns: "
-        f"{', '.join(table.attributes)})",
-        field=field,
-        value=name,
-    )
-
-
-def _first_bad(table: io.BlockModelTable, bad: np.ndarray) -> str:
-    i, j, k = (int(v) for v in np.argwhere(bad)[0])
-    x, y, z = (
-        o + c * table.cell_size_m
-        for o, c in zip(table.origin_m, (i, j, k), strict=True)
-    )
-    return f"at the block centred at ({x:g}, {y:g}, {z:g})"
-
-
 def _materials(table, scenario):
-    col = _column(table, scenario.material_column, scenario, "block_model.material")
+    col = column(table, scenario.material_column, scenario, "block_model.material")
     values = np.asarray(table.attributes[col])
     if col in table.codes:
         codes = table.codes[col]
@@ -127,7 +108,7 @@ def _materials(table, scenario):
         raise ScenarioError(
             table.path,
             f"material ids must be integers >= 0 (or text codes); "
-            f"{_first_bad(table, bad)}",
+            f"{first_bad(table, bad)}",
             field=col,
             value=float(values[bad][0]),
         )
@@ -174,7 +155,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     grades = _grade_names(source, scenario)
     sparse = fill_absent(
         source,
-        _column(source, scenario.material_column, scenario, "block_model.material"),
+        column(source, scenario.material_column, scenario, "block_model.material"),
         above=scenario.absent_above,
         below=scenario.absent_below,
         grades=grades,
@@ -199,7 +180,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
 
     used = {mat_col, "density_kg_m3"}
     if scenario.d50_column is not None:
-        d50_col = _column(table, scenario.d50_column, scenario, "block_model.d50")
+        d50_col = column(table, scenario.d50_column, scenario, "block_model.d50")
         if d50_col in table.codes:
             raise ScenarioError(
                 scenario.path,
@@ -212,7 +193,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         if np.any(bad):
             raise ScenarioError(
                 table.path,
-                f"d50 must be > 0 m {_first_bad(table, bad)}",
+                f"d50 must be > 0 m {first_bad(table, bad)}",
                 field=d50_col,
                 value=float(d50[bad][0]),
             )
@@ -258,17 +239,11 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     plan = io.read_schedule_csv(scenario.schedule, names)
     cave_in = None
     if scenario.cave is not None:
-        from ._cave import build_cave
-
         cave, cave_in = build_cave(scenario, table, cave, plan.periods)
         granular = cave & ~sparse.air  # the cave at the start of the draw
     attributes, gaps = grade_attributes(table, grades, granular)
     coupled = None
     if scenario.coupled is not None:
-        import jax.numpy as jnp
-
-        from ._coupling import build_coupling
-
         dtype = jnp.asarray(1.0).dtype  # float64 under x64 (the CLI), else float32
         stress, frag, ucs_name, ucs, cparams = build_coupling(
             scenario, table, material, labels, dtype
@@ -339,8 +314,6 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     )
     if scenario.draw_control is None:
         return inputs
-    from ._draw_control import apply_draw_control
-
     return apply_draw_control(inputs)  # the schedule becomes the rule's tonnes
 
 
@@ -367,11 +340,11 @@ def _grade_names(table: io.BlockModelTable, scenario: Scenario) -> tuple[str, ..
     """The grade columns: ``block_model.grades``, or every numeric column not used
     otherwise (material, density, d50, MassFlow's mandatory columns)."""
     used = {
-        _column(table, scenario.material_column, scenario, "block_model.material"),
+        column(table, scenario.material_column, scenario, "block_model.material"),
         "density_kg_m3",
     }
     if scenario.d50_column is not None:
-        used.add(_column(table, scenario.d50_column, scenario, "block_model.d50"))
+        used.add(column(table, scenario.d50_column, scenario, "block_model.d50"))
     if scenario.grades is None:
         return tuple(
             c
@@ -383,7 +356,7 @@ def _grade_names(table: io.BlockModelTable, scenario: Scenario) -> tuple[str, ..
     else:
         grades = []
         for g in scenario.grades:
-            c = _column(table, g, scenario, "block_model.grades")
+            c = column(table, g, scenario, "block_model.grades")
             if c in table.codes:
                 raise ScenarioError(
                     scenario.path,

@@ -33,8 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import flow
 from ..flow import PeriodRecord
 from ._inputs import FlowInputs
+from ._sparse import known_name
 
 __all__ = [
     "CSV_FLOATS",
@@ -85,8 +87,6 @@ def _grades(inputs: FlowInputs, hist: PeriodRecord, t: np.ndarray) -> dict:
     gaps is carried as the grade (0 where unknown) and its indicator, so the grade
     of what was drawn is their ratio; ``<grade>_unknown_t`` are the tonnes drawn
     whose grade is unknown."""
-    from ._sparse import known_name
-
     attrs = np.asarray(hist.attributes, float)
     names = tuple(inputs.block_model.attributes)  # the order the flow state uses
     out = {}
@@ -251,8 +251,6 @@ def drawpoint_summary(
         percentiles: reported for ensembles (R > 1).
         half_width: the draw column's half-width in cells.
     """
-
-    from .. import flow
 
     how = "argument"
     if half_width is None:

@@ -9,11 +9,18 @@ scenario file. Format: ``docs/cli.md``.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from ._cave_spec import CaveScenario, parse_cave
+from ._coupling_spec import CouplingSpec, parse_coupling
+from ._draw_control_spec import DrawControlSpec, parse_draw_control
+from ._errors import ScenarioError
+from ._reader import _Reader
 
 __all__ = [
     "Scenario",
@@ -22,33 +29,6 @@ __all__ = [
     "load_scenario",
     "bundled_scenario_path",
 ]
-
-
-class ScenarioError(ValueError):
-    """A scenario file (or an input it names) is wrong.
-
-    The message is one line, ``FILE: field 'F': value V: what is wrong``, the same
-    shape as :class:`jaxcave.io.InputError` so the CLI prints either as it is.
-
-    Attributes:
-        path: the scenario (or input) file.
-        field: the dotted field name (``flow.n``), or None.
-        value: the offending value, or None.
-        problem: what is wrong and what was expected.
-    """
-
-    def __init__(self, path, problem: str, *, field: str | None = None, value=None):
-        self.path = str(path)
-        self.field = field
-        self.value = value
-        self.problem = problem
-        parts = [self.path]
-        if field is not None:
-            parts.append(f"field {field!r}")
-        if value is not None:
-            shown = repr(value)
-            parts.append(f"value {shown if len(shown) <= 60 else shown[:57] + '...'}")
-        super().__init__(" ".join((": ".join(parts) + ": " + problem).split()))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,6 +76,8 @@ class Scenario:
         column_width_m: ``[dilution] column_width_m``: width (m) of the draw
             column of a one-cell drawpoint for HOD and dilution entry, rounded to
             an odd number of cells; None: from the drawpoint spacing.
+        cave: the validated ``[cave]`` table (:class:`CaveScenario`), or None:
+            the cave is the static mask.
     """
 
     path: Path
@@ -119,7 +101,7 @@ class Scenario:
     figures: bool
     fields: bool
     coupling: Mapping[str, Any] | None
-    coupled: Any = None
+    coupled: CouplingSpec | None = None
     footprint_m: tuple[float, float] | None = None
     drawbells: bool = False
     cave_dxf: Path | None = None
@@ -131,7 +113,7 @@ class Scenario:
     bearing_deg: float = 0.0
     backend: str = "jax"
     column_width_m: float | None = None
-    cave: Any = None  # [cave]: jaxcave.runner._cave.CaveScenario, or None
+    cave: CaveScenario | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -148,6 +130,14 @@ class Scenario:
         if self.cave is not None:
             files.update(self.cave.files())
         return files
+
+    def input_sha256(self) -> dict[str, str]:
+        """The SHA-256 of every file the run reads, by role (what ``summary.json``
+        records and a checkpoint must match)."""
+        return {
+            role: hashlib.sha256(Path(p).read_bytes()).hexdigest()
+            for role, p in self.input_files().items()
+        }
 
 
 # table -> allowed keys; a key not listed is a typo until proven otherwise
@@ -173,99 +163,13 @@ _SCHEMA: dict[str, frozenset[str]] = {
     "dilution": frozenset({"diluent", "column_width_m"}),
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
-    "coupling": frozenset(),  # nested tables: checked by _coupling.parse_coupling
-    "draw_control": frozenset(
-        {
-            "strategy",
-            "hod_limit_m",
-            "max_rate_t",
-            "band_m",
-            "neighbour_radius_m",
-            "opening_width_m",
-            "drawbell_volume_m3",
-            "volume_ratio_thresholds",
-            "isolated_ui",
-            "swell_factor",
-        }
-    ),
-    "cave": frozenset(),  # checked by _cave.parse_cave
+    # the section tables are checked by their own parsers
+    "coupling": frozenset(),  # _coupling_spec.parse_coupling
+    "draw_control": frozenset(),  # _draw_control_spec.parse_draw_control
+    "cave": frozenset(),  # _cave_spec.parse_cave
 }
+_SECTIONS = ("coupling", "draw_control", "cave")
 _REQUIRED = ("inputs", "block_model", "flow", "dilution")
-
-
-class _Reader:
-    def __init__(self, path: Path, data: dict):
-        self.path, self.data = path, data
-
-    def error(self, field, problem, value=None):
-        return ScenarioError(self.path, problem, field=field, value=value)
-
-    def get(self, table, key, default=dataclasses.MISSING):
-        t = self.data.get(table, {})
-        if key in t:
-            return t[key]
-        if default is dataclasses.MISSING:
-            raise self.error(f"{table}.{key}", "missing (required)")
-        return default
-
-    def number(self, table, key, default=dataclasses.MISSING, *, lo=None, gt=None):
-        v = self.get(table, key, default)
-        if v is None:
-            return None
-        f = f"{table}.{key}"
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.error(f, "expected a number", v)
-        if not math.isfinite(v):
-            raise self.error(f, "expected a finite number", v)
-        if lo is not None and v < lo:
-            raise self.error(f, f"expected a number >= {lo}", v)
-        if gt is not None and not v > gt:
-            raise self.error(f, f"expected a number > {gt}", v)
-        return float(v)
-
-    def integer(self, table, key, default=dataclasses.MISSING, *, lo=None, hi=None):
-        v = self.get(table, key, default)
-        f = f"{table}.{key}"
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(f, "expected an integer", v)
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            raise self.error(f, f"expected an integer in {lo}..{hi or 'inf'}", v)
-        return v
-
-    def string(self, table, key, default=dataclasses.MISSING):
-        v = self.get(table, key, default)
-        if v is not None and (not isinstance(v, str) or not v.strip()):
-            raise self.error(f"{table}.{key}", "expected a non-empty string", v)
-        return v
-
-    def boolean(self, table, key, default):
-        v = self.get(table, key, default)
-        if not isinstance(v, bool):
-            raise self.error(f"{table}.{key}", "expected true or false", v)
-        return v
-
-    def strings(self, table, key, default=dataclasses.MISSING):
-        v = self.get(table, key, default)
-        if v is None:
-            return None
-        if isinstance(v, str):
-            v = [v]
-        if not isinstance(v, list) or not all(
-            isinstance(s, str | int) and not isinstance(s, bool) for s in v
-        ):
-            raise self.error(f"{table}.{key}", "expected a list of names", v)
-        return tuple(str(s) for s in v)
-
-    def file(self, table, key, required=True):
-        v = self.string(table, key, dataclasses.MISSING if required else None)
-        if v is None:
-            return None
-        p = Path(v).expanduser()
-        p = p if p.is_absolute() else self.path.parent / p
-        if not p.is_file():
-            what = "a directory, expected a file" if p.is_dir() else "file not found"
-            raise self.error(f"{table}.{key}", f"{what} ({p})", v)
-        return p.resolve()
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -303,7 +207,7 @@ def load_scenario(path: str | Path) -> Scenario:
             )
         if not isinstance(value, dict):
             raise r.error(table, "expected a table ([name])", value)
-        if table in ("coupling", "cave"):
+        if table in _SECTIONS:
             continue
         for key in value:
             if key not in _SCHEMA[table]:
@@ -332,11 +236,7 @@ def load_scenario(path: str | Path) -> Scenario:
     ):
         raise r.error("run.percentiles", "expected a list of numbers in 0..100", qs)
     percentiles = tuple(float(q) for q in qs)
-    from ._coupling import parse_coupling
-
     coupled = parse_coupling(path, data.get("coupling"))
-    from ._cave import parse_cave
-
     cave = parse_cave(path, data.get("cave"))
     if cave is not None and coupled is not None:
         raise r.error("cave", "a [cave] table cannot be combined with [coupling] yet")
@@ -407,134 +307,12 @@ def load_scenario(path: str | Path) -> Scenario:
         drawbells=r.boolean("drawpoints", "drawbells", False),
         cave_dxf=cave_dxf,
         cave_dxf_layers=layers,
-        draw_control=_draw_control(r) if "draw_control" in data else None,
+        draw_control=parse_draw_control(path, data.get("draw_control")),
         backend=backend,
         column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
         **sparse,
         cave=cave,
     )
-
-
-# --- [draw_control] ------------------------------------------------------------
-
-#: ``[draw_control] strategy`` values (see :mod:`jaxcave.planning`).
-DRAW_STRATEGIES = ("schedule", "uniform", "sequenced", "band")
-
-
-@dataclasses.dataclass(frozen=True)
-class DrawControlSpec:
-    """The ``[draw_control]`` table: the draw-control rule applied to the
-    schedule (:mod:`jaxcave.planning`) and what the draw-control report uses.
-
-    Attributes:
-        strategy: ``"schedule"`` (the schedule's split, limits applied),
-            ``"uniform"``, ``"sequenced"`` (drawpoints open when the schedule
-            first draws them) or ``"band"`` (sequenced, neighbours within
-            ``band_m`` of HOD).
-        hod_limit_m: height-of-draw limit, m: one number for every drawpoint, a
-            mapping drawpoint name -> m (``"default"`` for the drawpoints not
-            named; without it those have no limit), or None (none).
-        max_rate_t: most tonnes per drawpoint and period, or None (none).
-        band_m: the uniformity band (strategy ``"band"``), m.
-        neighbour_radius_m: drawpoints closer than this are neighbours (Eq. 2.8's
-            UI and the band); None: 1.65 x the median nearest-drawpoint distance.
-        opening_width_m: drawpoint opening width D for the hang-up ratios, m, or
-            None (no hang-up risk reported).
-        drawbell_volume_m3: drawbell volume for the volume ratio, or None.
-        volume_ratio_thresholds: increasing thresholds of the volume ratio (the
-            thesis gives none; its Figure 3.10 is not tabulated), or None.
-        isolated_ui: UI from which a period's tonnes count as drawn in isolation
-            (for Table 1's relation; the thesis does not give it; default 1.0).
-        swell_factor: sf of Laubscher's Eq. 2.5 in [1.08, 1.16] (default 1.12,
-            the thesis's "medium" fragmentation).
-    """
-
-    strategy: str = "schedule"
-    hod_limit_m: float | Mapping[str, float] | None = None
-    max_rate_t: float | None = None
-    band_m: float | None = None
-    neighbour_radius_m: float | None = None
-    opening_width_m: float | None = None
-    drawbell_volume_m3: float | None = None
-    volume_ratio_thresholds: tuple[float, ...] | None = None
-    isolated_ui: float = 1.0
-    swell_factor: float = 1.12
-
-
-def _draw_control(r: _Reader) -> DrawControlSpec:
-    t = "draw_control"
-    strategy = r.string(t, "strategy", "schedule")
-    if strategy not in DRAW_STRATEGIES:
-        raise r.error(
-            f"{t}.strategy", f"expected one of {', '.join(DRAW_STRATEGIES)}", strategy
-        )
-    band = r.number(t, "band_m", None, gt=0.0)
-    if strategy == "band" and band is None:
-        raise r.error(f"{t}.band_m", 'missing (required with strategy = "band")')
-    if strategy != "band" and band is not None:
-        raise r.error(
-            f"{t}.band_m", f'only used with strategy = "band" (got {strategy!r})', band
-        )
-    th = r.get(t, "volume_ratio_thresholds", None)
-    if th is not None:
-        ok = (
-            isinstance(th, list)
-            and th
-            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in th)
-            and all(math.isfinite(v) and v > 0 for v in th)
-            and all(b > a for a, b in zip(th, th[1:], strict=False))
-        )
-        if not ok:
-            raise r.error(
-                f"{t}.volume_ratio_thresholds", "expected increasing numbers > 0", th
-            )
-        th = tuple(float(v) for v in th)
-    vol = r.number(t, "drawbell_volume_m3", None, gt=0.0)
-    if th is not None and vol is None:
-        raise r.error(
-            f"{t}.volume_ratio_thresholds", "needs draw_control.drawbell_volume_m3"
-        )
-    return DrawControlSpec(
-        strategy=strategy,
-        hod_limit_m=_hod_limits(r, t),
-        max_rate_t=r.number(t, "max_rate_t", None, gt=0.0),
-        band_m=band,
-        neighbour_radius_m=r.number(t, "neighbour_radius_m", None, gt=0.0),
-        opening_width_m=r.number(t, "opening_width_m", None, gt=0.0),
-        drawbell_volume_m3=vol,
-        volume_ratio_thresholds=th,
-        isolated_ui=r.number(t, "isolated_ui", 1.0, gt=0.0),
-        swell_factor=_swell(r, t),
-    )
-
-
-def _hod_limits(r: _Reader, t: str):
-    v = r.get(t, "hod_limit_m", None)
-    if not isinstance(v, dict):
-        return r.number(t, "hod_limit_m", None, gt=0.0)
-    if not v:
-        raise r.error(f"{t}.hod_limit_m", "expected a number or drawpoint = m", v)
-    out = {}
-    for name, lim in v.items():
-        f = f"{t}.hod_limit_m.{name}"
-        if isinstance(lim, bool) or not isinstance(lim, int | float):
-            raise r.error(f, "expected a number (m)", lim)
-        if not (math.isfinite(lim) and lim > 0):
-            raise r.error(f, "expected a number > 0 (m)", lim)
-        out[str(name)] = float(lim)
-    return out
-
-
-def _swell(r: _Reader, t: str) -> float:
-    sf = r.number(t, "swell_factor", 1.12)
-    if not 1.08 <= sf <= 1.16:
-        raise r.error(
-            f"{t}.swell_factor",
-            "expected a swell factor in [1.08, 1.16] (thesis Eq. 2.5: coarse 1.08, "
-            "medium 1.12, fine 1.16)",
-            sf,
-        )
-    return sf
 
 
 _BACKENDS = ("jax", "native", "auto")  # jaxcave.flow.simulate(backend=)
