@@ -160,12 +160,18 @@ class Checkpoint:
     def save(self, tree, periods_done: int) -> None:
         """Write ``tree`` (e.g. states and history) after ``periods_done`` periods,
         as one file replaced atomically."""
-        leaves = [np.asarray(x, order="C") for x in jax.tree.leaves(tree)]
+        flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+        paths = [jax.tree_util.keystr(k) for k, _ in flat]
+        leaves = [np.asarray(x, order="C") for _, x in flat]
         header = {
             "format": FORMAT,
             "identity": self.identity,
             "periods_done": int(periods_done),
-            "leaves": [{"dtype": x.dtype.str, "shape": list(x.shape)} for x in leaves],
+            # the path names the leaf in messages (and for a reader of the file)
+            "leaves": [
+                {"path": k, "dtype": x.dtype.str, "shape": list(x.shape)}
+                for k, x in zip(paths, leaves, strict=True)
+            ],
         }
         blob = json.dumps(header, sort_keys=True).encode()
         with self._dir_fd(create=True) as dfd:
@@ -289,6 +295,10 @@ class Checkpoint:
         done = self._check_header(header)
         specs = header.get("leaves")
         want, treedef = jax.tree.flatten(template)
+        names = [
+            jax.tree_util.keystr(k)
+            for k, _ in jax.tree_util.tree_flatten_with_path(template)[0]
+        ]
         if not isinstance(specs, list) or len(specs) != len(want):
             raise ScenarioError(self.path, _MISMATCH)
         got, off = [], 0
@@ -301,7 +311,8 @@ class Checkpoint:
             if dt != np.asarray(w).dtype or len(shape) != np.ndim(w) or dt.hasobject:
                 raise ScenarioError(
                     self.path,
-                    f"{_MISMATCH} (leaf {len(got)}: {dt} {shape}, expected "
+                    f"{_MISMATCH} (leaf {len(got)} {names[len(got)]}: {dt} {shape}, "
+                    "expected "
                     f"{np.asarray(w).dtype} of rank {np.ndim(w)})",
                 )
             if any(s < 0 for s in shape):

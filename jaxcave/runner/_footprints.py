@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import io
-from ._scenario import Scenario, ScenarioError
+from ._errors import ScenarioError
+from ._scenario import Scenario
 
 __all__ = ["drawpoint_footprints"]
 
