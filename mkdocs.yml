@@ -56,6 +56,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Command line and scenario files: cli.md
+  - How the runner is built: runner.md
   - Models:
       - Stress: stress.md
       - Comminution: comminution.md

@@ -61,6 +61,7 @@ def run(
     folder.
     """
     t0 = time.perf_counter()
+    # 1. parse the scenario, 2. build the inputs: every input read and checked
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     inputs = build_inputs(sc)
     _refuse_inputs_inside(sc, Path(out))
@@ -70,6 +71,8 @@ def run(
         else check_count(replicates, "replicates", 1)
     )
     seed = sc.seed if seed is None else check_count(seed, "seed", 0, SEED_MAX)
+    backend = sc.backend if backend is None else backend
+    # the output folder: locked, vetted and staged before the simulation
     with OutputFolder(out, force=force) as folder:
         t_read = time.perf_counter() - t0
         ckpt = None
@@ -80,12 +83,12 @@ def run(
                 seed=seed,
                 replicates=R,
                 periods=len(inputs.periods),
-                backend=sc.backend if backend is None else backend,
+                backend=backend,
             )
-            every = (
-                len(inputs.periods) if checkpoint_every is None else checkpoint_every
-            )
-            ckpt = Checkpoint(out, every, identity)
+            P = len(inputs.periods)
+            ckpt = Checkpoint(out, P if checkpoint_every is None else checkpoint_every,
+                              identity)  # fmt: skip
+        # 3. simulate (writes nothing but the checkpoint)
         result = simulate_scenario(
             inputs,
             replicates=R,
@@ -96,6 +99,7 @@ def run(
             resume=resume,
             backend=backend,
         )
+        # 4. report: every output file, then the folder is renamed into place
         path = write_outputs(result, out, timings={"read_s": t_read}, folder=folder)
         if ckpt is not None:
             ckpt.remove()  # the outputs are complete
