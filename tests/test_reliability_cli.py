@@ -397,6 +397,15 @@ def _header_edit(**kw):
     return edit
 
 
+def _identity_without(key):
+    def edit(path):
+        h = _leaves(path)[1]
+        h["identity"].pop(key)
+        _rewrite(path, h)
+
+    return edit
+
+
 DAMAGE = {
     "truncated": lambda p: p.write_bytes(p.read_bytes()[: p.stat().st_size // 2]),
     "zero bytes": lambda p: p.write_bytes(b""),
@@ -411,6 +420,8 @@ DAMAGE = {
     "periods_done too large": _header_edit(periods_done=7),
     # the header says 4 periods, the state is after 2: out of step
     "header and state out of step": _header_edit(periods_done=4),
+    # an older jaxcave did not record the kind of run
+    "identity without the kind of run": _identity_without("run"),
 }
 
 

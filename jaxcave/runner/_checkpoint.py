@@ -259,6 +259,13 @@ class Checkpoint:
         if not isinstance(ident, dict):
             raise self._damaged("no identity")
         for k, want in self.identity.items():
+            if k not in ident:
+                raise ScenarioError(
+                    self.path,
+                    f"--resume: this checkpoint does not record the {k!r} of its "
+                    f"run (written by an older jaxcave?); remove {self.dir} or run "
+                    "without --resume",
+                )
             if ident.get(k) != want:
                 raise ScenarioError(
                     self.path,
