@@ -2,8 +2,9 @@
 
 Each module of ``jaxcave/runner/`` belongs to one stage and imports (anywhere in
 the file, imports inside functions included) only modules of its own stage or an
-earlier one, and no two modules import each other in a circle. Read from the
-source with ``ast``: nothing is imported or run.
+earlier one, and no two modules import each other in a circle. Within a stage the
+modules are listed in reading order: each imports only those listed before it.
+Read from the source with ``ast``: nothing is imported or run.
 """
 
 import ast
@@ -37,6 +38,8 @@ LAYERS = (
     ("run", ("_run", "__init__")),
 )
 STAGE = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}
+# the reading order: within a stage, a module imports only those listed before it
+ORDER = {m: i for i, m in enumerate(m for _, mods in LAYERS for m in mods)}
 
 
 def runner_imports(source: str, package: str = "jaxcave.runner") -> set[str]:
@@ -77,6 +80,8 @@ def violations(sources: dict[str, str]) -> list[str]:
                     f"{m} ({LAYERS[STAGE[m]][0]}) imports {d} of the later stage "
                     f"{LAYERS[STAGE[d]][0]}"
                 )
+            elif ORDER[d] >= ORDER[m]:
+                bad.append(f"{m} imports {d}, listed after it in its stage")
     # cycles (within a stage too): depth-first search for a back edge
     state: dict[str, int] = {}
 
@@ -126,7 +131,9 @@ def test_a_later_stage_import_fails(line):
 def test_a_cycle_within_a_stage_fails():
     sources = _sources()
     sources["_coupling_spec"] += "\nfrom ._scenario import Scenario\n"
-    assert any("cycle" in v for v in violations(sources))
+    bad = violations(sources)
+    assert "_coupling_spec imports _scenario, listed after it in its stage" in bad
+    assert any("cycle" in v for v in bad)
 
 
 def test_the_old_layout_fails():
