@@ -41,11 +41,18 @@ import numpy as np
 from ._model import FlowParams
 from ._state import FlowState
 
-__all__ = ["NativeBackendError", "native_available", "resolve_backend"]
+__all__ = [
+    "NativeBackendError",
+    "native_available",
+    "native_supports",
+    "resolve_backend",
+]
 
 BACKENDS = ("jax", "native", "auto")
 _TARGET = "jaxcave_flow_period"
-_ABI = 2
+_ABI = 3
+# FlowParams.order -> the kernel's order code (flow_ffi.cc)
+_ORDERS = {"sweep": 0, "sequential": 1}
 _MODULE = "jaxcave.flow._flow_ffi"
 _lock = threading.Lock()
 _warned = False
@@ -110,6 +117,12 @@ def _module():
     return mod
 
 
+def native_supports(order: str) -> bool:
+    """Whether the native kernel implements processing order ``order``
+    (``FlowParams.order``): both ``"sweep"`` and ``"sequential"``."""
+    return order in _ORDERS
+
+
 def native_available() -> bool:
     """Whether the prebuilt native kernel loads here (never compiles anything)."""
     try:
@@ -171,7 +184,9 @@ def _normalise(args, in_batched, size):
 
 
 @functools.cache
-def _kernel(sx: int, sy: int, sz: int, threshold: int, cell_size: float, M: int):
+def _kernel(
+    sx: int, sy: int, sz: int, threshold: int, order: int, cell_size: float, M: int
+):
     """The period as a function of the operands, with a batching rule that keeps
     read-only operands shared and runs a batch in one threaded call."""
 
@@ -202,6 +217,7 @@ def _kernel(sx: int, sy: int, sz: int, threshold: int, cell_size: float, M: int)
                 sy=np.int64(sy),
                 sz=np.int64(sz),
                 threshold=np.int64(threshold),
+                order=np.int64(order),
                 cell_size=np.float64(cell_size),
             )
         )
@@ -267,9 +283,14 @@ def run_period_native(
         seed,
         nm,
     ]
+    order = getattr(params, "order", "sequential")
+    if order not in _ORDERS:
+        raise ValueError(
+            f"FlowParams.order={order!r}: expected one of {tuple(_ORDERS)}"
+        )
     fn = _kernel(
-        geo.sx, geo.sy, geo.sz, int(params.threshold), float(geo.cell_size),
-        geo.n_materials,
+        geo.sx, geo.sy, geo.sz, int(params.threshold), _ORDERS[order],
+        float(geo.cell_size), geo.n_materials,
     )  # fmt: skip
     res = fn(*mut, *ro)
     new = dict(zip(_MUTABLE, res[:_N_MUT], strict=True))

@@ -10,16 +10,24 @@
 // voids and gaps in its 3x3x2 neighbourhood number at least the threshold (Eqs. 2-3);
 // with no granular candidate it leaves as air under air (the surface subsides),
 // waits if a void in flight is above, else settles as an air gap.
-// Order (sequential): drawpoints in turn draw one cell each (footprint cells in
-// turn); each new void is carried to the top before the next draw; voids blocked by
-// the threshold wait in their slot and are retried, oldest first, after every round
-// of draws until nothing changes.
+// Processing order (FlowParams.order, docs/flow.md), both orders of the JAX kernel:
+// - "sweep" (the default): synchronous sweeps. Every void in flight moves at most
+//   once per sweep against the grid as the sweep found it, drawpoints draw on even
+//   sweeps, a drawpoint's claim on a cell beats a void's and the older void beats
+//   the younger (run_sweeps).
+// - "sequential": drawpoints in turn draw one cell each (footprint cells in turn);
+//   each new void is carried to the top before the next draw; voids that must wait
+//   (threshold, a void in flight above) stay in their slot and are retried, oldest
+//   first, after every round of draws until nothing changes.
 //
 // Why this layout (docs/performance.md): a move is bound by memory latency (the level
-// above is a plane, ~120 KB, away), so the working grid is the 4-byte marker grid
-// itself, updated in place (the outputs alias the inputs), and the per-parcel
-// records (distance, last moved) are written by marker: markers are z-fastest, so
-// the parcels a void meets on its way up are nearly consecutive in those tables.
+// above is a plane, ~120 KB, away). The sequential carry works on a copy of the
+// 4-byte marker grid in huge pages and does what the plain C loop does, plus
+// appending (position, choice) to the void's trail; the distance gained by each
+// moved parcel is carried by position after each carry (off the chain of dependent
+// reads) and booked per parcel once at the end of the period. The sweep order books
+// distance and last-moved period per parcel at each move, the misses overlapped by
+// prefetching a few voids ahead (the voids of a sweep are independent).
 // d50 enters through a per-worker table of (ln d50, d50^-m) filled at first touch.
 //
 // Batches (vmap): every argument has either no leading axis or one leading axis of
@@ -53,7 +61,10 @@ namespace ffi = xla::ffi;
 namespace {
 
 constexpr int32_t kVoid = -1, kGap = -2, kAir = -3;
-constexpr int kAbi = 2;
+constexpr int kAbi = 3;
+// FlowParams.order: 0 "sweep" (synchronous sweeps, the JAX kernel's order), 1
+// "sequential" (each void carried to the top before the next draw).
+constexpr int kOrderSweep = 0, kOrderSequential = 1;
 
 // ---- random numbers -------------------------------------------------------------
 struct Rng {
@@ -126,6 +137,7 @@ struct Tab {  // per parcel, filled at first touch: ln d50 and d50^-m (NaN = not
 struct Problem {  // sizes shared by every replicate of a call
   int64_t sx, sy, sz, size, N, A, M, D, F, R, L;
   int thr;
+  int order;  // kOrderSequential or kOrderSweep
   double cs;
 };
 
@@ -161,7 +173,7 @@ struct Replicate {
   int up[9], nb[18];
   double wd[9], lnd9[9];
   Rd step[9];
-  int64_t plane2 = 0, moves = 0;
+  int64_t plane3 = 0, moves = 0;
   bool uniform_d50 = false;
   double sc_n = 0.0, sc_m = 0.0;
 
@@ -175,89 +187,193 @@ struct Replicate {
     return t;
   }
 
-  // m = 0 with more than one d50: the candidates of each move of the current carry,
-  // for the d/dm score, summed after the carry (book()).
-  struct Move {
-    int32_t j;      // which of the 9 candidates was chosen
-    int32_t mk[9];  // the candidates
-  };
-  std::vector<Move> path;
-
   // Positions the void of the current carry moved from, in order, and the
-  // candidate it took each time.
-  struct Step {
-    int32_t v, j;
-  };
-  std::vector<Step> trail;
+  // candidate it took each time, packed in one 64-bit word (two 32-bit stores read
+  // back as one 64-bit load stalled on store forwarding: 5 % of the kernel). A carry
+  // moves the void up one level per move, so sz entries suffice.
+  std::vector<uint64_t> trail;
+  uint64_t* tr = nullptr;
+  int64_t ntr = 0;
+  static uint64_t pack(int64_t v, int j) { return ((uint64_t)v << 4) | (uint64_t)j; }
+
+  // E_p[ln d] over the granular candidates of each 9-bit mask (m = 0), for the d/dn
+  // score: ln d of the only candidate when there is one (its term is then 0).
+  double ment[512];
+  void tabulate_masks() {
+    for (unsigned mask = 0; mask < 512; mask++) {
+      double tot = 0.0, en = 0.0;
+      int nc = 0, only = 0;
+      for (int r = 0; r < 9; r++) {
+        const double w = (mask >> r) & 1 ? wd[r] : 0.0;
+        tot += w;
+        en += w * lnd9[r];
+        if (w > 0.0) nc++, only = r;
+      }
+      ment[mask] = nc > 1 ? en / tot : lnd9[only];
+    }
+  }
 
   // Distance gained this period, by position (dw): the parcel now at trail[i].v came
   // from trail[i + 1].v, one step of kind j. Walked bottom-up, so each read sees the
   // value from before this carry. Off the chain of dependent grid reads of the carry,
   // and with the rows prefetched ahead, the misses overlap.
   void gains() {
-    const size_t n = trail.size();
-    constexpr size_t kAhead = 8;
-    for (size_t i = 0; i < n; i++) {
-      if (i + kAhead < n) __builtin_prefetch(dw + trail[i + kAhead].v, 1, 3);
-      const int64_t v = trail[i].v, src = v + up[trail[i].j];
-      dw[v] = dw[src] + step[trail[i].j];
+    const int64_t n = ntr;
+    constexpr int64_t kAhead = 8;
+    for (int64_t i = 0; i < n; i++) {
+      if (i + kAhead < n) __builtin_prefetch(dw + (tr[i + kAhead] >> 4), 1, 3);
+      const int64_t v = (int64_t)(tr[i] >> 4);
+      const int j = (int)(tr[i] & 15);
+      dw[v] = dw[v + up[j]] + step[j];
     }
-    trail.clear();
+    ntr = 0;
   }
 
-  // The d/dm score of the moves in `path` (m = 0). It does not feed the next move,
-  // so it is kept off the chain of dependent grid reads that bounds a carry: done
-  // afterwards, with the d50 of the candidates prefetched a few moves ahead, the
-  // misses overlap instead of adding up.
-  void book() {
-    const size_t n = path.size();
-    constexpr size_t kAhead = 8;
-    for (size_t i = 0; i < n; i++) {
-      if (i + kAhead < n) {
-        const Move& f = path[i + kAhead];
-        for (int r = 0; r < 9; r++)
-          if (f.mk[r] >= 0) __builtin_prefetch(pd50 + f.mk[r], 0, 0);
-      }
-      const Move& mv = path[i];
-      // d/dm log p_j = sum_k p_k ln d50_k - ln d50_j, p_k ~ d_k^-n (m = 0); zero
-      // when the candidates share one d50 (no logarithm needed).
-      int nc = 0;
-      bool same = true;
-      Rp first = 0;
-      for (int r = 0; r < 9; r++)
-        if (mv.mk[r] >= 0) {
-          const Rp d = pd50[mv.mk[r]];
-          if (nc++ == 0) first = d;
-          same &= (d == first);
-        }
-      if (nc < 2 || same) continue;
-      double tot = 0.0, em = 0.0;
-      for (int r = 0; r < 9; r++)
-        if (mv.mk[r] >= 0) {
-          tot += wd[r];
-          em += wd[r] * std::log((double)pd50[mv.mk[r]]);
-        }
-      sc_m += em / tot - std::log((double)pd50[mv.mk[mv.j]]);
+  // gains() for m = 0 with several d50, plus the d/dm score of each move (the
+  // d50 of the candidates is not on the path of the choice, so it is read after
+  // the carry, off its chain of dependent reads). The candidates are read back
+  // from the grid: the void visits one cell per level, so at move i (void at v,
+  // level k) the 8 candidates it did not take are unchanged at level k + 1, and
+  // the one it took (j) now lies at v (it moved down).
+  void gains_m0() {
+    const int64_t n = ntr;
+    constexpr int64_t kAhead = 8;
+    for (int64_t i = 0; i < n; i++) {
+      if (i + kAhead < n) __builtin_prefetch(dw + (tr[i + kAhead] >> 4), 1, 3);
+      const int64_t v = (int64_t)(tr[i] >> 4);
+      const int j = (int)(tr[i] & 15);
+      dw[v] = dw[v + up[j]] + step[j];
+      int32_t c[9];
+      for (int r = 0; r < 9; r++) c[r] = r == j ? grid[v] : grid[v + up[r]];
+      score_m0(c, j);
     }
-    path.clear();
+    ntr = 0;
+  }
+
+  // d/dm log p_j of one move with m = 0 (candidates c, the one taken j):
+  // sum_k p_k ln d50_k - ln d50_j with p_k ~ d_k^-n; 0 when the candidates share
+  // one d50 (no logarithm needed).
+  void score_m0(const int32_t* c, int j) {
+    int nc = 0;
+    bool same = true;
+    Rp first = 0;
+    for (int r = 0; r < 9; r++)
+      if (c[r] >= 0) {
+        const Rp d = pd50[c[r]];
+        if (nc++ == 0) first = d;
+        same &= (d == first);
+      }
+    if (nc < 2 || same) return;
+    double tot = 0.0, em = 0.0;
+    for (int r = 0; r < 9; r++)
+      if (c[r] >= 0) {
+        tot += wd[r];
+        em += wd[r] * std::log((double)pd50[c[r]]);
+      }
+    sc_m += em / tot - std::log((double)pd50[c[j]]);
   }
 
   // Carry the void of slot s up until it leaves, settles, or must wait.
   // Returns true if anything changed.
   bool carry(Rng& rng, int64_t s) {
-    return m == 0.0 ? carry_t<false>(rng, s) : carry_t<true>(rng, s);
+    return m == 0.0 ? carry_m0(rng, s) : carry_t(rng, s);
   }
 
-  template <bool kD50>
+  // The void at v reads the 3x3 cells of the level above. Three levels up, the
+  // three rows around it are fetched now so that they have arrived when the void
+  // gets there (measured, cycles per move of the carry against the plain loop on
+  // the mine grid: none 1.6x, 3 rows 2 levels up 1.1-1.2x, 5 rows 2 levels up
+  // 1.3x, 3 rows 3 levels up 0.9-0.95x). A macro, not a function: GCC finds a
+  // function that only prefetches free of side effects and deletes the call.
+#define JAXCAVE_PREFETCH_ROWS(v)                     \
+  do {                                               \
+    const int32_t* a_ = grid + (v) + plane3;         \
+    __builtin_prefetch(a_ - P.sx);                   \
+    __builtin_prefetch(a_);                          \
+    __builtin_prefetch(a_ + P.sx);                   \
+  } while (0)
+
+  // No granular candidate above the void at v: it leaves as air under air, waits
+  // under a void in flight, else settles as a gap. True if it retired.
+  bool settle(int64_t s, int64_t v, const int32_t* mk) {
+    if (mk[4] != kAir) {
+      for (int r = 0; r < 9; r++)
+        if (mk[r] == kVoid) return false;
+    }
+    grid[v] = mk[4] == kAir ? kAir : kGap;
+    sact[s] = false;
+    return true;
+  }
+
+  // The threshold (Eqs. 2-3): voids and gaps in the 3x3x2 neighbourhood of v.
+  bool enough_voids(int64_t v) const {
+    int cnt = 0;
+    for (int r = 0; r < 18; r++) {
+      const int32_t x = grid[v + nb[r]];
+      cnt += (x == kVoid) | (x == kGap);
+    }
+    return cnt >= P.thr;
+  }
+
+  // Carry for m = 0: the plain loop's moves (weights d^-n over the granular
+  // candidates, the same inverse-CDF choice) plus appending (position, choice) to
+  // the trail; the distance and the score are booked after the carry (gains_m0).
+  bool carry_m0(Rng& rng, int64_t s) {
+    int64_t v = spos[s];
+    bool changed = false;
+    for (;;) {
+      JAXCAVE_PREFETCH_ROWS(v);
+      int32_t mk[9];
+      double w[9], tot = 0.0;
+      for (int r = 0; r < 9; r++) {
+        const int32_t x = grid[v + up[r]];
+        mk[r] = x;
+        w[r] = x >= 0 ? wd[r] : 0.0;
+        tot += w[r];
+      }
+      if (!(tot > 0.0)) {
+        if (settle(s, v, mk)) changed = true;  // air: the free surface subsides
+        break;
+      }
+      if (P.thr > 1 && !enough_voids(v)) break;
+      const double u = rng.uniform() * tot;
+      int j = 0, last = 0;
+      double acc = 0.0;
+      for (j = 0; j < 9; j++) {
+        if (w[j] > 0.0) {
+          last = j;
+          acc += w[j];
+          if (acc > u) break;
+        }
+      }
+      if (j == 9) j = last;  // round-off put u on the total
+      {  // d/dn log p_j = E_p[ln d] - ln d_j; E_p[ln d] by the granular mask
+        unsigned mask = 0;
+        for (int r = 0; r < 9; r++) mask |= (unsigned)(mk[r] >= 0) << r;
+        sc_n += ment[mask] - lnd9[j];
+      }
+      tr[ntr++] = pack(v, j);
+      grid[v] = mk[j];
+      v += up[j];
+      grid[v] = kVoid;
+      changed = true;
+    }
+    spos[s] = (int32_t)v;
+    moves += ntr;
+    if (uniform_d50)
+      gains();
+    else
+      gains_m0();
+    return changed;
+  }
+
+  // Carry for m != 0: the d50 term (from the per-worker table) is on the path of
+  // the choice, and the score is summed per move.
   bool carry_t(Rng& rng, int64_t s) {
     int64_t v = spos[s];
     bool changed = false;
     for (;;) {
-      // the level two above is a plane away: start its three rows now
-      const int32_t* ahead = grid + v + plane2;
-      __builtin_prefetch(ahead + up[1], 1, 3);
-      __builtin_prefetch(ahead + up[4], 1, 3);
-      __builtin_prefetch(ahead + up[7], 1, 3);
+      JAXCAVE_PREFETCH_ROWS(v);
       int32_t mk[9];
       double w[9], lnd[9], tot = 0.0;
       int nc = 0;
@@ -268,43 +384,17 @@ struct Replicate {
         lnd[r] = 0.0;
         if (x >= 0) {
           nc++;
-          if (kD50) {  // m != 0: the d50 term is on the path of the choice
-            const Tab& t = table(x);
-            w[r] = wd[r] * (double)t.w;
-            lnd[r] = (double)t.lnd;
-          } else {
-            w[r] = wd[r];
-          }
+          const Tab& t = table(x);
+          w[r] = wd[r] * (double)t.w;
+          lnd[r] = (double)t.lnd;
         }
         tot += w[r];
       }
       if (!(tot > 0.0)) {
-        bool retire = false;
-        if (mk[4] == kAir) {
-          grid[v] = kAir;  // the free surface subsides
-          retire = true;
-        } else {
-          bool void_above = false;
-          for (int r = 0; r < 9; r++) void_above |= (mk[r] == kVoid);
-          if (!void_above) {
-            grid[v] = kGap;
-            retire = true;
-          }
-        }
-        if (retire) {
-          sact[s] = false;
-          changed = true;
-        }
+        if (settle(s, v, mk)) changed = true;  // air: the free surface subsides
         break;
       }
-      if (P.thr > 1) {
-        int cnt = 0;
-        for (int r = 0; r < 18; r++) {
-          const int32_t x = grid[v + nb[r]];
-          cnt += (x == kVoid) | (x == kGap);
-        }
-        if (cnt < P.thr) break;
-      }
+      if (P.thr > 1 && !enough_voids(v)) break;
       const double u = rng.uniform() * tot;
       int j = 0, last = 0;
       double acc = 0.0;
@@ -320,28 +410,216 @@ struct Replicate {
         double en = 0.0, em = 0.0;
         for (int r = 0; r < 9; r++) {
           en += w[r] * lnd9[r];
-          if (kD50) em += w[r] * lnd[r];
+          em += w[r] * lnd[r];
         }
         sc_n += en / tot - lnd9[j];
-        if (kD50) sc_m += em / tot - lnd[j];
+        sc_m += em / tot - lnd[j];
       }
-      const int32_t x = mk[j];
-      if (!kD50 && !uniform_d50) {
-        path.push_back(Move{j, {}});
-        std::memcpy(path.back().mk, mk, sizeof mk);
-      }
-      const int64_t src = v + up[j];
-      trail.push_back({(int32_t)v, j});
-      grid[v] = x;
-      v = src;
+      tr[ntr++] = pack(v, j);
+      grid[v] = mk[j];
+      v += up[j];
       grid[v] = kVoid;
-      moves++;
       changed = true;
     }
     spos[s] = (int32_t)v;
+    moves += ntr;
     gains();
-    if (!path.empty()) book();
     return changed;
+  }
+
+  // ---- order "sweep": the JAX kernel's synchronous sweeps (docs/flow.md) ---------
+  // In each sweep every drawpoint that owes at least half a cell draws one (even
+  // sweeps only; footprint cells in turn; its ring slot must be free), and every
+  // void in flight makes at most one move, all against the grid as it was at the
+  // start of the sweep: the choices (Eq. 4), the threshold counts and the
+  // air/gap/wait rule read that grid, then the moves are applied. A drawpoint's
+  // claim on a cell beats any void's, and of two voids choosing the same cell the
+  // older (smaller extraction index) gets it; the other waits. Sweeps run in chunks
+  // of 16 until a chunk changes nothing, as in _kernel.run_period. The law is the
+  // JAX kernel's; the random stream is this kernel's. Distance and last-moved
+  // period are booked per parcel at each move (claim, the per-cell claims, uses
+  // the worker's distance scratch).
+  struct Choice {
+    int64_t slot, tgt;
+    int32_t mt, enc, j;
+    bool win;
+  };
+  std::vector<Choice> choice;
+  struct Draw {
+    int64_t cell, slot;  // slot: ring slot | drawpoint << 32
+    int32_t mk;
+    Rp t;
+  };
+  std::vector<Draw> draw_buf;
+  std::vector<int64_t> retire_buf;
+  std::vector<int32_t> retire_val_buf;
+  int32_t* claim = nullptr;  // per cell: the best claim of this sweep (kFree = none)
+  static constexpr int32_t kFree = 0x7F7F7F7F;
+
+  bool sweep(Rng& rng, bool parity) {
+    const int64_t D = P.D, F = P.F, R = P.R, L = P.L, M = P.M, A = P.A, N = P.N;
+    const int64_t V = D * R;
+    const Rp cs3 = (Rp)(P.cs * P.cs * P.cs / 1000.0);
+    bool progress = false;
+    // --- reads: the draws ---
+    std::vector<Draw>& draws = draw_buf;
+    draws.clear();
+    for (int64_t d = 0; d < D; d++) {
+      const int64_t e = emit[d];
+      int64_t cell = -1;
+      for (int64_t f = 0; f < F; f++) {
+        const int64_t x = dpc[d * F + (e + f) % F];
+        if (x >= 0 && grid[x] >= 0) {
+          cell = x;
+          break;
+        }
+      }
+      if (cell < 0) continue;
+      const int32_t mk = grid[cell];
+      const Rp t = pdens[mk] * cs3;
+      ref[d] = t;
+      const int64_t sl = d * R + e % R;
+      if (!parity || sact[sl] || !(owed[d] >= (Rp)0.5 * t)) continue;
+      draws.push_back({cell, sl, mk, t});
+      draws.back().slot = sl | (d << 32);  // keep d with the slot
+    }
+    // --- reads: every void's choice, against the start-of-sweep grid ---
+    choice.clear();
+    std::vector<int64_t>& retire = retire_buf;
+    std::vector<int32_t>& retire_val = retire_val_buf;
+    retire.clear();
+    retire_val.clear();
+    constexpr int64_t kAhead = 8;  // voids of a sweep are independent: overlap
+    for (int64_t sl = 0; sl < V; sl++) {
+      if (sl + kAhead < V && sact[sl + kAhead]) {
+        const int32_t* a = grid + spos[sl + kAhead] + up[4];
+        __builtin_prefetch(a - P.sx);
+        __builtin_prefetch(a);
+        __builtin_prefetch(a + P.sx);
+      }
+      if (!sact[sl]) continue;
+      const int64_t v = spos[sl];
+      int32_t mk[9];
+      double w[9], lnd[9], tot = 0.0;
+      int nc = 0;
+      for (int r = 0; r < 9; r++) {
+        const int32_t x = grid[v + up[r]];
+        mk[r] = x;
+        w[r] = 0.0;
+        lnd[r] = 0.0;
+        if (x >= 0) {
+          nc++;
+          if (m != 0.0) {
+            const Tab& t = table(x);
+            w[r] = wd[r] * (double)t.w;
+            lnd[r] = (double)t.lnd;
+          } else {
+            w[r] = wd[r];
+            if (!uniform_d50) lnd[r] = std::log((double)pd50[x]);
+          }
+        }
+        tot += w[r];
+      }
+      if (!(tot > 0.0)) {  // no granular candidate: air under air, wait, or gap
+        bool void_above = false;
+        for (int r = 0; r < 9; r++) void_above |= (mk[r] == kVoid);
+        if (mk[4] == kAir || !void_above) {
+          retire.push_back(sl);
+          retire_val.push_back(mk[4] == kAir ? kAir : kGap);
+        }
+        continue;
+      }
+      if (P.thr > 1 && !enough_voids(v)) continue;
+      const double u = rng.uniform() * tot;
+      int j = 0, last = 0;
+      double acc = 0.0;
+      for (j = 0; j < 9; j++) {
+        if (w[j] > 0.0) {
+          last = j;
+          acc += w[j];
+          if (acc > u) break;
+        }
+      }
+      if (j == 9) j = last;
+      if (nc > 1) {
+        double en = 0.0, em = 0.0;
+        for (int r = 0; r < 9; r++) {
+          en += w[r] * lnd9[r];
+          em += w[r] * lnd[r];
+        }
+        sc_n += en / tot - lnd9[j];
+        if (m != 0.0 || !uniform_d50) sc_m += em / tot - lnd[j];
+      }
+      const int32_t enc = (int32_t)(sbirth[sl] + INT32_MIN + 1);
+      choice.push_back({sl, v + up[j], mk[j], enc, j, false});
+    }
+    // --- claims: drawpoints first, then the oldest void ---
+    for (const Draw& dr : draws) claim[dr.cell] = INT32_MIN;
+    for (const Choice& c : choice) claim[c.tgt] = std::min(claim[c.tgt], c.enc);
+    for (Choice& c : choice) c.win = claim[c.tgt] == c.enc;
+    for (const Draw& dr : draws) claim[dr.cell] = kFree;
+    for (const Choice& c : choice) claim[c.tgt] = kFree;
+    // --- writes (disjoint: targets and draw cells are granular, voids are not) ---
+    const size_t nch = choice.size();
+    for (size_t i = 0; i < nch; i++) {
+      if (i + kAhead < nch) {  // the parcel records are far apart: overlap the misses
+        const Choice& f = choice[i + kAhead];
+        __builtin_prefetch(lm + f.mt, 1);
+        __builtin_prefetch(dist + f.mt, 1);
+      }
+      const Choice& c = choice[i];
+      if (!c.win) continue;
+      grid[spos[c.slot]] = c.mt;
+      grid[c.tgt] = kVoid;
+      lm[c.mt] = period;
+      dist[c.mt] += step[c.j];
+      spos[c.slot] = (int32_t)c.tgt;
+      moves++;
+      progress = true;
+    }
+    for (size_t i = 0; i < retire.size(); i++) {
+      grid[spos[retire[i]]] = retire_val[i];
+      sact[retire[i]] = false;
+      progress = true;
+    }
+    for (const Draw& dr : draws) {
+      const int64_t d = dr.slot >> 32, sl = dr.slot & 0xFFFFFFFF;
+      const int32_t mk = dr.mk;
+      const Rp t = dr.t;
+      owed[d] -= t;
+      tonnes[d] += t;
+      bymat[d * M + pmat[mk]] += t;
+      cells[d] += 1;
+      d50sum[d] += t * pd50[mk];
+      for (int64_t a = 0; a < A; a++) attrsum[d * A + a] += t * pattr[a * N + mk];
+      const int32_t lc = *lcount;
+      if (lc < L) {
+        lmk[lc] = mk;
+        ldp[lc] = (int32_t)d;
+        lper[lc] = period;
+      }
+      *lcount = lc + 1;
+      grid[dr.cell] = kVoid;
+      spos[sl] = (int32_t)dr.cell;
+      sbirth[sl] = lc;
+      sact[sl] = true;
+      emit[d] += 1;
+      progress = true;
+    }
+    return progress;
+  }
+
+  void run_sweeps(Rng& rng) {
+    choice.reserve((size_t)(P.D * P.R));
+    int64_t s = 0;
+    for (bool chunk = true; chunk;) {  // chunks of 16 sweeps, as the JAX kernel
+      chunk = false;
+      for (int k = 0; k < 16; k++, s++) chunk |= sweep(rng, s % 2 == 0);
+    }
+    score[0] = (Rp)((double)score[0] + sc_n);
+    score[1] = (Rp)((double)score[1] + sc_m);
+    counters[0] = (int32_t)std::min<int64_t>(s, INT32_MAX);
+    counters[1] = (int32_t)std::min<int64_t>(moves, INT32_MAX);
   }
 
   void run() {
@@ -358,19 +636,24 @@ struct Replicate {
         lnd9[r] = std::log(d);
         step[r] = (Rd)(d * P.cs);
       }
-    plane2 = 2 * sx * sy;
+    plane3 = 3 * sx * sy;
     if (m == 0.0) {  // a single d50 makes every d/dm term 0: skip reading d50
       uniform_d50 = true;
       for (int64_t i = 1; i < N; i++) uniform_d50 &= (pd50[i] == pd50[0]);
     }
-    path.reserve(4096);
-    trail.reserve(4096);
+    if (m == 0.0) tabulate_masks();
+    trail.resize((size_t)P.sz + 2);
+    tr = trail.data();
     Rng rng(seed);
     std::memset(tonnes, 0, sizeof(Rp) * D);
     std::memset(bymat, 0, sizeof(Rp) * D * M);
     std::memset(cells, 0, sizeof(int32_t) * D);
     std::memset(d50sum, 0, sizeof(Rp) * D);
     std::memset(attrsum, 0, sizeof(Rp) * D * A);
+    if (P.order == kOrderSweep) {
+      run_sweeps(rng);
+      return;
+    }
 
     struct Pend {
       int64_t slot, birth;
@@ -566,7 +849,10 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
         oom = true;
         return;
       }
-      std::memset(dw, 0, sizeof(Rd) * (size_t)P.size);  // nothing moved yet
+      if (P.order == kOrderSweep)  // the scratch holds the per-cell claims
+        std::memset(dw, 0x7F, sizeof(int32_t) * (size_t)P.size);
+      else
+        std::memset(dw, 0, sizeof(Rd) * (size_t)P.size);  // nothing moved yet
       Replicate<Rp, Rd> rep{P,
                             grid,
                             out[A_LM].at<int32_t>(r),
@@ -600,6 +886,7 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
                             tab,
                             st_grid,
                             dw};
+      rep.claim = reinterpret_cast<int32_t*>(dw);
       rep.run();
       std::memcpy(st_grid, grid, sizeof(int32_t) * (size_t)P.size);
     }
@@ -624,7 +911,8 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
 }
 
 ffi::Error FlowPeriodImpl(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t sx,
-                          int64_t sy, int64_t sz, int64_t threshold, double cell_size) {
+                          int64_t sy, int64_t sz, int64_t threshold, int64_t order,
+                          double cell_size) {
   if (args.size() != kArgs || rets.size() != kRets)
     return ffi::Error::InvalidArgument("native flow kernel: wrong number of operands");
   std::vector<View> in, out;
@@ -661,6 +949,9 @@ ffi::Error FlowPeriodImpl(ffi::RemainingArgs args, ffi::RemainingRets rets, int6
   P.R = in[A_SPOS].dims[0] / std::max<int64_t>(1, P.D);
   P.L = in[A_LMK].dims[0];
   P.thr = (int)threshold;
+  if (order != kOrderSweep && order != kOrderSequential)
+    return ffi::Error::InvalidArgument("native flow kernel: unknown order");
+  P.order = (int)order;
   P.cs = cell_size;
   if (in[A_GRID].dims[0] != P.size)
     return ffi::Error::InvalidArgument("native flow kernel: grid size mismatch");
@@ -686,6 +977,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxcaveFlowPeriod, FlowPeriodImpl,
                                   .Attr<int64_t>("sy")
                                   .Attr<int64_t>("sz")
                                   .Attr<int64_t>("threshold")
+                                  .Attr<int64_t>("order")
                                   .Attr<double>("cell_size"));
 
 // ---- the Python module: hands the handler to jax.ffi.register_ffi_target ----------
