@@ -141,10 +141,11 @@ def _compiled_period(st, tonnes, p, key, backend, batched):
     return comp, keep, time.perf_counter() - t0
 
 
-def run_one(bm, dps, cells_per_dp, backend, periods=1):
+def run_one(bm, dps, cells_per_dp, backend, periods=1, order="sequential"):
     """One replicate, ``periods`` periods of the same tonnes, as simulate() runs a
-    fresh state (its buffers donated to each period)."""
-    p = flow.FlowParams(**PARAMS)
+    fresh state (its buffers donated to each period), in processing order ``order``
+    (``"sequential"`` is the C loop's)."""
+    p = flow.FlowParams(**PARAMS, order=order)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     per = cells_per_dp // periods
     st = flow.init_state(bm, dps, log_capacity=len(dps) * per * periods + 8)
@@ -168,10 +169,10 @@ def run_one(bm, dps, cells_per_dp, backend, periods=1):
     )
 
 
-def run_ensemble(bm, dps, cells_per_dp, R, backend):
+def run_ensemble(bm, dps, cells_per_dp, R, backend, order="sequential"):
     """R replicates in one batched call, as simulate_ensemble() runs fresh states
     (one copy of the parcel tables, per-replicate buffers donated)."""
-    p = flow.FlowParams(**PARAMS)
+    p = flow.FlowParams(**PARAMS, order=order)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     st0 = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
     states = batch_states(st0, R)
@@ -246,14 +247,14 @@ def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
     return r1 - r0
 
 
-def profile(bm, dps, cells_per_dp, backend, top=12):
+def profile(bm, dps, cells_per_dp, backend, top=12, order="sweep"):
     """Where one period's time goes, from JAX's profiler (XLA:CPU thunk events):
     ns per void move by operation, and the share of the whole call."""
     import collections
     import glob
     import tempfile
 
-    p = flow.FlowParams(**PARAMS)
+    p = flow.FlowParams(**PARAMS, order=order)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     st = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
     tonnes = jnp.full((len(dps),), cells_per_dp * t_cell, jnp.float32)
@@ -333,7 +334,7 @@ def main():
     lat = latency(grid_bytes)
     for row in lat:
         print(
-            f"{row['case']:<44} dependent {row['dependent_ns']:6.1f} ns, "
+            f"{row['case']:<52} dependent {row['dependent_ns']:6.1f} ns, "
             f"independent {row['independent_ns']:5.1f} ns "
             f"({row['bandwidth_GBps']:.1f} GB/s of cache lines)"
         )
@@ -350,26 +351,34 @@ def main():
     def show(row):
         rows.append(row)
         print(
-            f"{row['case']:<44}{row.get('compile_s', float('nan')):9.2f}"
+            f"{row['case']:<52}{row.get('compile_s', float('nan')):9.2f}"
             f"{row['run_s']:9.2f}{row['cells']:11,}{row['moves']:14,}"
             f"{row['moves'] / row['run_s'] / 1e6:9.2f}{row.get('vs_c', 1.0):7.2f}"
             f"{row.get('vs_c_cpu', 1.0):9.2f}"
         )
 
-    print(f"{'case':<44}{'compile':>9}{'run s':>9}{'cells':>11}{'moves':>14}"
+    print(f"{'case':<52}{'compile':>9}{'run s':>9}{'cells':>11}{'moves':>14}"
           f"{'Mmove/s':>9}{'vs C':>7}{'vs C cpu':>9}")  # fmt: skip
     for cpd in one_cells:
         for _ in range(args.repeat):
             n = g.n_drawpoints * cpd
             c = run_c(lib, st0, cpd)
             show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
-            for b in ["native"] * native + ["jax"] * (not args.no_jax):
+            # the C loop's law first (sequential order), then the default order
+            # (sweep) of both backends
+            cases = [("native", "sequential"), ("native", "sweep")] * native
+            cases += [("jax", "sweep")] * (not args.no_jax)
+            for b, order in cases:
                 if b == "jax" and cpd > 2000 and not args.full:
                     continue
                 r, c = bracketed(
-                    lib, st0, cpd, lambda b=b, cpd=cpd: run_one(bm, dps, cpd, b), c
+                    lib,
+                    st0,
+                    cpd,
+                    lambda b=b, cpd=cpd, o=order: run_one(bm, dps, cpd, b, order=o),
+                    c,
                 )
-                show(dict(case=f"{b}, one replicate, {n:,} cells", **r))
+                show(dict(case=f"{b} ({order}), one replicate, {n:,} cells", **r))
                 show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
     # ensemble: R replicates in one call vs R sequential C runs
     n = g.n_drawpoints * ens_cells
@@ -388,17 +397,17 @@ def main():
                 reps=1,
             )
             r["vs_c"] = r["vs_c"]  # total rate of R replicates vs one C loop
-            show(dict(case=f"native, {R} x {n:,} cells, {th} thread(s)", **r))
+            show(dict(case=f"native (seq.), {R} x {n:,} cells, {th} thr.", **r))
         os.environ.pop("JAXCAVE_FLOW_THREADS", None)
         if args.full and not args.no_jax:
             r, c = bracketed(
                 lib,
                 st0,
                 ens_cells,
-                lambda: run_ensemble(bm, dps, ens_cells, R, "jax"),
+                lambda: run_ensemble(bm, dps, ens_cells, R, "jax", order="sweep"),
                 c,
             )
-            show(dict(case=f"jax, {R} x {n:,} cells, 1 device", **r))
+            show(dict(case=f"jax (sweep), {R} x {n:,} cells, 1 device", **r))
         show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
     # memory, each case in a fresh process
     print(
