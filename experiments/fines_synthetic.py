@@ -123,7 +123,8 @@ def _ensemble(t, spacing_cells, reps, cells, periods, split=False):
     D = len(dps)
     t_cell = DENS * CELL**3 / 1000.0
     sched = np.full((periods, D), cells / periods / D * t_cell)
-    p = flow.FlowParams(4.0, t["m"])
+    # sequential order: the documented numbers were computed with it (native)
+    p = flow.FlowParams(4.0, t["m"], order="sequential")
     # Same keys for every spacing (common random numbers), so the 4 m row is the
     # default mode's test 2 and differences between spacings are not key noise.
     keys = jax.random.split(jax.random.key(t["test"]), reps)
@@ -264,7 +265,8 @@ def main():
         bm, dps = _model(t)
         D = len(dps)
         sched = np.full((periods, D), cells / periods / D * t_cell)
-        p = flow.FlowParams(4.0, t["m"])
+        # sequential order: the documented numbers were computed with it (native)
+        p = flow.FlowParams(4.0, t["m"], order="sequential")
         keys = jax.random.split(jax.random.key(t["test"]), reps)
         states, h = flow.simulate_ensemble(
             bm, dps, sched, p, keys=keys, progress=False, backend="auto"

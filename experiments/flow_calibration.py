@@ -63,7 +63,8 @@ def main():
     print(f"Fit of n per void threshold on the early readings {FIT_KG} kg ({R} reps)")
     fits = {}
     for T in THRESHOLDS:
-        fits[T] = fit_isolated_draw(T, keys, backend=args.backend)
+        # sequential order: the documented fit (CALIBRATED_FLOW) was made with it
+        fits[T] = fit_isolated_draw(T, keys, backend=args.backend, order="sequential")
     T_best = min(fits, key=lambda T: fits[T]["loss"])
     n_fit, n_se = fits[T_best]["n"], fits[T_best]["n_se"]
     print("\n| threshold | fitted n | early loss (cm^2) |")
@@ -81,7 +82,8 @@ def main():
         )
 
     # prediction: the same keys, the whole draw, nothing refitted
-    params = flow.FlowParams(n_fit, 0.0, T_best)
+    # sequential order: the documented numbers were computed with it (native kernel)
+    params = flow.FlowParams(n_fit, 0.0, T_best, order="sequential")
     masses = tuple(sorted(set(FIT_KG) | set(PREDICT_KG)))
     rd = isolated_draw_readings(params, keys, masses, backend=args.backend)
     rows = []

@@ -56,7 +56,8 @@ from jaxcave.stress import tributary_stagnant_stress  # noqa: E402
 
 OUT = pathlib.Path("results")
 IMG = pathlib.Path(__file__).resolve().parents[1] / "docs" / "img"
-FLOW = flow.FlowParams(**sc.CALIBRATED_FLOW)
+# sequential order: the calibration and the documented numbers were computed with it
+FLOW = flow.FlowParams(**{**sc.CALIBRATED_FLOW, "order": "sequential"})
 BASE_LEVELS = 10  # movement-zone plan area: columns moving in the lowest 0.2 m
 
 

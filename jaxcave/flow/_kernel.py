@@ -1,6 +1,10 @@
 """The void-diffusion transition rule (Paper 5, Eqs. 2-4) and one draw period.
 
-Processing order (see docs/flow.md): time advances in *sweeps*. In a sweep every void
+The processing order is a model choice, ``FlowParams.order`` (docs/flow.md,
+"Processing order"): ``"sequential"`` is :mod:`jaxcave.flow._sequential`; this module
+holds the dispatch and the ``"sweep"`` order (the default).
+
+Sweep order: time advances in *sweeps*. In a sweep every void
 in flight makes at most one move, all of them against the grid as it was at the start
 of the sweep (a synchronous cellular-automaton update); when two voids choose the same
 cell the older void (smaller extraction index) gets it and the other waits one sweep.
@@ -19,6 +23,7 @@ from jax import lax
 from ._checks import check_log, check_period_inputs
 from ._model import FlowParams
 from ._native import resolve_backend, run_period_native
+from ._sequential import run_period_sequential
 from ._state import AIR, GAP, ROCK, VOID, FlowState, Geometry
 
 __all__ = ["PathwiseGradientError", "PeriodRecord", "run_period"]
@@ -39,7 +44,7 @@ class PeriodRecord(eqx.Module):
         owed: tonnes still owed, carried to the next period (D,).
         exhausted: the drawpoint owed at least half a cell that it could not draw
             (its column is exhausted or blocked) (D,).
-        sweeps: sweeps the period took () (native backend: rounds of draws).
+        sweeps: sweeps the period took () (order "sequential": rounds of draws).
         moves: void moves made in the period ().
     """
 
@@ -293,14 +298,17 @@ def run_period(
     Args:
         state: the state before the period (``state.period`` is its index).
         tonnes: tonnes scheduled per drawpoint this period (D,).
-        params: the rule parameters.
+        params: the rule parameters; ``params.order`` is the processing order of
+            the period's voids (``"sweep"``, the default, or ``"sequential"``), the
+            same model in either backend.
         key: the run's key; the period uses ``fold_in(key, state.period)`` and sweep
-            ``s`` of it ``fold_in(that, s)``, so any period replays from its state.
-        backend: ``"jax"`` (the reference kernel, concurrent sweeps; default),
-            ``"native"`` (the compiled sequential CPU kernel, an XLA custom call
-            built at install, see ``jaxcave.flow._native``; without the prebuilt
-            module it warns once and runs the JAX kernel) or ``"auto"`` (native on
-            CPU, JAX on GPU). Both follow the same single-void law (docs/flow.md);
+            (order ``"sweep"``) or step (``"sequential"``) ``s`` of it
+            ``fold_in(that, s)``, so any period replays from its state.
+        backend: ``"jax"`` (the pure-JAX reference kernels; default), ``"native"``
+            (the compiled CPU kernel, an XLA custom call built at install, see
+            ``jaxcave.flow._native``; without the prebuilt module it warns once
+            and runs the JAX kernel) or ``"auto"`` (native on CPU, JAX on GPU).
+            For one ``params.order`` both follow the same law (docs/flow.md);
             their random streams differ, each reproducible from ``key``.
 
     Returns:
@@ -312,6 +320,7 @@ def run_period(
     D, M, A = geo.n_drawpoints, geo.n_materials, len(geo.attribute_names)
     params = _no_pathwise_gradient(params)
     if resolve_backend(backend) == "native":
+        # params (order included) go to the native kernel unchanged
         st, acc, s, moves = run_period_native(state, tonnes, params, key=key)
         return _finish(st, acc, s, moves)
     kp = jax.random.fold_in(key, state.period)
@@ -324,6 +333,8 @@ def run_period(
         attrs=jnp.zeros((D, A), dt),
         ref=state.ref_tonnes,
     )
+    if params.order == "sequential":
+        return _finish(*run_period_sequential(geo, params, state, acc0, kp))
 
     def sweep_body(_, carry):
         st, acc, s, moves, prog = carry

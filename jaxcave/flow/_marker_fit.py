@@ -95,6 +95,7 @@ def fit_recoveries(
     n_bounds=(0.5, 20.0),
     steps: int = 8,
     backend: str = "jax",
+    order: str = "sweep",
 ) -> MarkerFit:
     """Fit n to a marker trial for each void threshold (module docstring).
 
@@ -110,6 +111,7 @@ def fit_recoveries(
         n_bounds: n is kept inside these.
         steps: Newton steps per threshold.
         backend: the flow kernel.
+        order: the processing order of the voids (``FlowParams.order``).
 
     Returns:
         :class:`MarkerFit` (``loss``: the squared standardised mismatch of the
@@ -150,7 +152,7 @@ def fit_recoveries(
         for _ in range(steps + 1):
             S, g, se = expected_grad(
                 stat,
-                FlowParams(n, m, thr),
+                FlowParams(n, m, thr, order=order),
                 keys,
                 block_model,
                 drawpoints,
@@ -171,7 +173,7 @@ def fit_recoveries(
             block_model,
             drawpoints,
             schedule,
-            FlowParams(n, m, thr),
+            FlowParams(n, m, thr, order=order),
             keys=keys,
             backend=backend,
             progress=False,

@@ -16,7 +16,10 @@ import numpy as np
 
 from .._validate import is_concrete as _concrete
 
-__all__ = ["BlockModel", "Drawpoints", "FlowParams", "make_schedule"]
+__all__ = ["BlockModel", "Drawpoints", "FlowParams", "ORDERS", "make_schedule"]
+
+#: Processing orders of the voids of a period (docs/flow.md, "Processing order").
+ORDERS = ("sweep", "sequential")
 
 
 def _float_dtype():
@@ -31,17 +34,25 @@ class FlowParams(eqx.Module):
         m: d50 exponent of Eq. 4 (>= 0; m = 0 switches the migration logic off).
         threshold: minimum number of voids in the 3x3x2 neighbourhood of a void
             (itself included, Eq. 2) for it to move (Eq. 3). Static integer >= 1.
+        order: the processing order of the voids of a period, a model choice
+            (static; docs/flow.md, "Processing order"): ``"sweep"`` (default:
+            synchronous sweeps, every void in flight moves at most once per sweep
+            against the start-of-sweep grid) or ``"sequential"`` (drawpoints draw
+            in turn and each new void is carried as far as it goes before the
+            next draw). Both backends follow the same order for the same value.
     """
 
     n: jax.Array
     m: jax.Array
     threshold: int = eqx.field(static=True, default=1)
+    order: str = eqx.field(static=True, default="sweep")
 
-    def __init__(self, n=4.0, m=0.0, threshold: int = 1):
+    def __init__(self, n=4.0, m=0.0, threshold: int = 1, order: str = "sweep"):
         dt = _float_dtype()
         self.n = jnp.asarray(n, dt) if _concrete(n) else n
         self.m = jnp.asarray(m, dt) if _concrete(m) else m
         self.threshold = int(threshold)
+        self.order = order
 
     def __check_init__(self):
         for name in ("n", "m"):
@@ -56,6 +67,12 @@ class FlowParams(eqx.Module):
             raise ValueError(
                 f"FlowParams.threshold={self.threshold!r}: expected an integer in "
                 "1..18 (voids counted in the 3x3x2 neighbourhood, Eq. 2)"
+            )
+        if not isinstance(self.order, str) or self.order not in ORDERS:
+            raise ValueError(
+                f"FlowParams.order={self.order!r}: expected one of "
+                f"{', '.join(repr(o) for o in ORDERS)} (the processing order of "
+                "the voids of a period)"
             )
 
 

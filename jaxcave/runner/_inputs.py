@@ -293,7 +293,9 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
             field=f"drawpoints.{field}",
             value=list(scenario.footprint_m) if field == "footprint_m" else True,
         ) from None
-    params = flow.FlowParams(scenario.n, scenario.m, scenario.threshold)
+    params = flow.FlowParams(
+        scenario.n, scenario.m, scenario.threshold, order=scenario.order
+    )
     inputs = FlowInputs(
         scenario=scenario,
         table=table,

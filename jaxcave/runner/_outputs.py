@@ -272,7 +272,12 @@ def write_outputs(
             },
         },
         "periods": list(inp.periods),
-        "parameters": {"n": sc.n, "m": sc.m, "threshold": sc.threshold},
+        "parameters": {
+            "n": sc.n,
+            "m": sc.m,
+            "threshold": sc.threshold,
+            "order": sc.order,
+        },  # fmt: skip
         "backend": result.backend,
         "block_model_read": None if inp.sparse is None else inp.sparse.counts,
         "drawpoint_summary": summ.definition,

@@ -50,6 +50,9 @@ class Scenario:
         diluent: material labels (as written in the material column) counted as
             dilution.
         n, m, threshold: flow parameters (Paper 5, Eqs. 2-4).
+        order: ``[flow] order``, the processing order of the voids of a period
+            (``"sweep"``, the default, or ``"sequential"``; a model choice,
+            :class:`jaxcave.flow.FlowParams`).
         replicates, seed: ensemble size and the integer seed of ``jax.random.key``.
         percentiles: ensemble percentiles reported when replicates > 1.
         figures, fields: write the PNG figures / VTK fields.
@@ -114,6 +117,7 @@ class Scenario:
     backend: str = "jax"
     column_width_m: float | None = None
     cave: CaveScenario | None = None
+    order: str = "sweep"
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -159,7 +163,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
         # sparse models (jaxcave.runner._sparse)
         | {"absent_above", "absent_below", "missing_values", "bearing_deg"}
     ),
-    "flow": frozenset({"n", "m", "threshold", "backend"}),
+    "flow": frozenset({"n", "m", "threshold", "backend", "order"}),
     "dilution": frozenset({"diluent", "column_width_m"}),
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
@@ -280,6 +284,14 @@ def load_scenario(path: str | Path) -> Scenario:
         raise r.error(
             "flow.backend", f"expected one of {', '.join(_BACKENDS)}", backend
         )
+    order = r.string("flow", "order", "sweep")
+    if order not in _ORDERS:
+        raise r.error(
+            "flow.order",
+            f"expected one of {', '.join(_ORDERS)} (the processing order of "
+            "the voids, docs/flow.md)",
+            order,
+        )
     return Scenario(
         path=path,
         name=r.string("scenario", "name", path.stem),
@@ -309,6 +321,7 @@ def load_scenario(path: str | Path) -> Scenario:
         cave_dxf_layers=layers,
         draw_control=parse_draw_control(path, data.get("draw_control")),
         backend=backend,
+        order=order,
         column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
         **sparse,
         cave=cave,
@@ -316,6 +329,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 _BACKENDS = ("jax", "native", "auto")  # jaxcave.flow.simulate(backend=)
+_ORDERS = ("sweep", "sequential")  # jaxcave.flow.FlowParams(order=)
 
 
 def _sparse_keys(r: _Reader) -> dict:

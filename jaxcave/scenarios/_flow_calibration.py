@@ -55,8 +55,10 @@ FIT_KG = (0.35, 0.7, 1.4)
 PREDICT_KG = (2.8, 5.0, 8.0, 11.0, 14.6)
 #: the flow parameters of ``experiments/flow_calibration.py`` (default run, fixed
 #: keys; 2-core CPU dev machine, 2026-12-15). The experiment warns when its fit
-#: moves away from these by more than its standard error.
-CALIBRATED_FLOW = dict(n=6.03, m=0.0, threshold=2)
+#: moves away from these by more than its standard error. The fit was made with the
+#: sequential processing order (the native kernel's only order then), so that
+#: order is part of the calibration: ``FlowParams(**CALIBRATED_FLOW)``.
+CALIBRATED_FLOW = dict(n=6.03, m=0.0, threshold=2, order="sequential")
 #: R and E_min(h) (knots 0, 0.5, 1.25, 2.5 m) fitted on test 0 with the calibrated
 #: flow by ``experiments/stress_draw_strategies.py`` (default run, 2-core CPU dev
 #: machine, 2026-12-15), the walls renormalised.
@@ -169,6 +171,7 @@ def fit_isolated_draw(
     steps: int = 6,
     n_bounds=(0.5, 20.0),
     backend: str = "auto",
+    order: str = "sweep",
     log=print,
 ):
     """Fit n for one threshold by Gauss-Newton on the mean early residuals.
@@ -177,16 +180,18 @@ def fit_isolated_draw(
     common random numbers), estimates the mean residuals and their n-Jacobian
     (score function) and takes the Gauss-Newton step, clipped to 3 units and to
     ``n_bounds``; a step that does not lower the loss halves the clip and
-    restarts from the best n so far. Returns a dict with ``n``, ``loss`` (mean
-    squared mean residual, cm^2), ``n_se`` and ``history``; ``flows`` False if the
-    drawpoint could not draw (threshold too high for its footprint).
+    restarts from the best n so far. ``order`` is the processing order of the
+    voids (``FlowParams.order``: the fit holds for that order). Returns a dict
+    with ``n``, ``loss`` (mean squared mean residual, cm^2), ``n_se`` and
+    ``history``; ``flows`` False if the drawpoint could not draw (threshold too
+    high for its footprint).
     """
     n = float(n0)
     hist = []
     delta = 3.0  # trust radius on the step (units of n)
     best = None
     for it in range(steps + 1):
-        p = flow.FlowParams(n, 0.0, threshold)
+        p = flow.FlowParams(n, 0.0, threshold, order=order)
         rd = isolated_draw_readings(p, keys, FIT_KG, backend=backend)
         if np.mean(rd.drawn_kg[:, -1]) < 0.5 * FIT_KG[-1]:
             log(f"  threshold {threshold}: the drawpoint cannot draw (blocked)")

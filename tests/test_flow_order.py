@@ -1,0 +1,425 @@
+"""The processing order of the voids (``FlowParams.order``), a model choice.
+
+- ``order`` is validated, static, and survives jit, vmap, ``tree_at`` and the
+  places that rebuild parameters (gradients, fits, the scenario runner).
+- The pure-JAX sequential kernel passes the exact tests of the sweep kernel
+  (tests/test_flow_rule.py, tests/test_flow_simulate.py: H-fold convolution of the
+  3x3 kernel, two-material Eq. 4, lateral variance, threshold, air gap, m = 0,
+  exact conservation, determinism, checkpoint/resume, vmap = single runs): a
+  fixture makes ``flow.FlowParams`` default to ``order="sequential"`` and the tests
+  run unchanged. Their references are independent of the kernels.
+- Where the rule leaves no choice (a two-column chimney and n = 60, so each move
+  has one candidate or one of weight 1 - 1e-9), the JAX sequential kernel equals the
+  native kernel move for move, waiting voids and threshold included, and the sweep
+  order is seen to differ.
+- Agreement in law, JAX vs native, per order, on interacting draws (adjacent
+  drawpoints whose movement zones overlap, two materials): two-sample tests of the
+  total moves, per-drawpoint tonnes of each material and the subsidence, over
+  fixed-key ensembles; and the same statistics do separate laws that differ.
+"""
+
+import functools
+import re
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import test_flow_rule as rule
+import test_flow_simulate as sim
+from scipy import stats
+
+from jaxcave import flow, runner, scenarios as sc
+from jaxcave.flow import _marker_fit, _native
+from jaxcave.flow._model import FlowParams
+
+# As in test_flow_rule: a correct rule fails a single test one time in 1000. The
+# keys are fixed, so each test is deterministic; the level is the chance that a
+# correct kernel would have given keys that fail.
+P_REJECT = 1e-3
+
+
+def _native_supports(order: str) -> bool:
+    """Whether the native kernel runs ``order`` (an older kernel without
+    ``native_supports`` runs only the sequential order)."""
+    if not flow.native_available():
+        return False
+    f = getattr(_native, "native_supports", None)
+    return order == "sequential" if f is None else bool(f(order))
+
+
+needs_native = pytest.mark.skipif(
+    not flow.native_available(), reason="the native flow kernel was not built"
+)
+
+
+# --- the option ---------------------------------------------------------------
+
+
+def test_order_is_validated_with_field_value_and_expectation():
+    assert FlowParams(4.0).order == "sweep"  # the one default of both backends
+    assert FlowParams(4.0, 0.0, 2, order="sequential").order == "sequential"
+    for bad in ("random", "Sweep", 1, None):
+        with pytest.raises(ValueError, match=r"FlowParams\.order=.*expected one of "
+                           r"'sweep', 'sequential'"):  # fmt: skip
+            FlowParams(4.0, order=bad)
+    # static: not a leaf, part of the tree structure
+    p = FlowParams(4.0, 0.5, order="sequential")
+    assert len(jax.tree.leaves(p)) == 2
+    assert jax.tree.structure(p) != jax.tree.structure(FlowParams(4.0, 0.5))
+
+
+def test_order_survives_transformations_and_rebuilds(monkeypatch):
+    p = FlowParams(3.0, 0.5, 2, order="sequential")
+    assert eqx.filter_jit(lambda q: q)(p).order == "sequential"
+    assert jax.jit(lambda q: q)(p).order == "sequential"
+    out = jax.vmap(lambda n: eqx.tree_at(lambda q: q.n, p, n))(jnp.arange(3.0))
+    assert out.order == "sequential" and out.n.shape == (3,)
+    q = eqx.tree_at(lambda q: (q.n, q.m), p, (jnp.asarray(-1.0), jnp.asarray(2.0)))
+    assert (q.order, q.threshold) == ("sequential", 2)
+    arr, static = eqx.partition(p, eqx.is_array)  # the sharded ensemble's split
+    assert eqx.combine(arr, static).order == "sequential"
+    # the period's own rebuilds: input checks, the pathwise-gradient guard
+    from jaxcave.flow._checks import check_period_inputs
+    from jaxcave.flow._grad import _as_params
+    from jaxcave.flow._kernel import _no_pathwise_gradient
+
+    bm, dps, sched = sim._random_model(0)
+    st = flow.init_state(bm, dps, log_capacity=64)
+    assert check_period_inputs(st, jnp.asarray(sched[0]), p)[2].order == "sequential"
+    assert _no_pathwise_gradient(p).order == "sequential"
+    assert _as_params(p, jnp.asarray([-0.3, 0.1])).order == "sequential"
+
+    # the fits that build FlowParams from scalars take the order and pass it on
+    seen = []
+
+    class _Stop(Exception):
+        pass
+
+    def spy(loss, params, *a, **k):
+        seen.append(params.order)
+        raise _Stop
+
+    monkeypatch.setattr(flow._grad, "expected_grad", spy)
+    with pytest.raises(_Stop):
+        _marker_fit.fit_recoveries(
+            bm, dps, sched, np.array([0]), flow.synthetic_recoveries(st, [0]),
+            keys=jax.random.split(jax.random.key(0), 2), order="sequential",
+        )  # fmt: skip
+
+    def spy2(params, keys, masses, *, backend="auto"):
+        seen.append(params.order)
+        raise _Stop
+
+    monkeypatch.setattr(
+        "jaxcave.scenarios._flow_calibration.isolated_draw_readings", spy2
+    )
+    with pytest.raises(_Stop):
+        sc.fit_isolated_draw(2, jax.random.split(jax.random.key(0), 2),
+                             order="sequential", log=lambda *a: None)  # fmt: skip
+    assert seen == ["sequential", "sequential"]
+    # the calibrated flow was fitted with the sequential order and says so
+    assert FlowParams(**sc.CALIBRATED_FLOW).order == "sequential"
+
+
+def test_scenario_key_flow_order(tmp_path):
+    import shutil
+
+    from test_runner_scenario import BUNDLED, _minimal, _write
+
+    from jaxcave.runner import _scenario
+
+    assert _scenario._ORDERS == flow._model.ORDERS
+    data = tmp_path / "data"
+    shutil.copytree(BUNDLED, data)
+    s = runner.load_scenario(_write(tmp_path, _minimal().format(d="data")))
+    assert s.order == "sweep"
+    assert runner.build_inputs(s).params.order == "sweep"
+    text = _minimal(flow='n = 3.0\norder = "sequential"').format(d="data")
+    s = runner.load_scenario(_write(tmp_path, text))
+    assert s.order == "sequential"
+    assert runner.build_inputs(s).params.order == "sequential"
+    bad = _minimal(flow='n = 3.0\norder = "parallel"').format(d="data")
+    with pytest.raises(runner.ScenarioError, match=r"flow\.order.*parallel"):
+        runner.load_scenario(_write(tmp_path, bad))
+
+
+# --- the sequential JAX kernel passes the exact tests unchanged ---------------
+
+
+@pytest.fixture
+def sequential(monkeypatch):
+    """``flow.FlowParams`` defaults to the sequential order (the tests of
+    test_flow_rule / test_flow_simulate build their parameters through it)."""
+    seq = functools.partial(FlowParams, order="sequential")
+    monkeypatch.setattr(flow, "FlowParams", seq)
+    assert flow.FlowParams(4.0).order == "sequential"
+
+
+@pytest.mark.parametrize("n", [0.0, 2.0, 4.0])
+def test_sequential_top_offset_is_h_fold_convolution(sequential, n):
+    rule.test_top_offset_is_h_fold_convolution(n)
+
+
+def test_sequential_two_material_one_step_probabilities(sequential):
+    rule.test_two_material_one_step_probabilities()
+
+
+def test_sequential_lateral_variance_and_sqrt_height(sequential):
+    rule.test_lateral_variance_and_sqrt_height_scaling()
+
+
+def test_sequential_threshold_blocks_and_releases(sequential):
+    rule.test_threshold_blocks_and_releases()
+
+
+def test_sequential_air_gap_and_subsidence(sequential):
+    rule.test_air_gap_under_solid_rock_and_subsidence_under_air()
+
+
+def test_sequential_no_preferential_flow_when_m_is_zero(sequential):
+    rule.test_no_preferential_flow_when_m_is_zero()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sequential_exact_conservation(sequential, seed):
+    sim.test_exact_conservation_random_models_and_schedules(seed)
+
+
+def test_sequential_determinism_and_key_dependence(sequential):
+    sim.test_determinism_and_key_dependence()
+
+
+def test_sequential_checkpoint_resume_is_identical(sequential, tmp_path):
+    sim.test_checkpoint_resume_is_identical(tmp_path)
+
+
+def test_sequential_vmap_matches_single_runs_and_scan(sequential):
+    sim.test_vmap_replicates_match_single_runs_and_scan()
+
+
+def test_sequential_exhausted_and_derived_outputs(sequential):
+    sim.test_exhausted_drawpoint_is_reported()
+    sim.test_derived_outputs()
+
+
+def test_sequential_conserves_with_waiting_voids_across_periods():
+    """Threshold 2 leaves voids waiting at the end of periods; they are carried
+    over and retried. Every parcel is conserved, the grid's voids are the active
+    slots, and tonnes drawn + owed = scheduled."""
+    bm, dps, sched = sim._random_model(5)
+    p = FlowParams(3.0, 0.5, threshold=2, order="sequential")
+    st, h = flow.simulate(bm, dps, sched, p, key=jax.random.key(3), progress=False)
+    cm = np.asarray(flow.cell_markers(st))
+    now = np.concatenate([cm[cm >= 0], flow.extraction_log(st)["marker"]])
+    np.testing.assert_array_equal(
+        np.sort(now), np.flatnonzero(np.asarray(bm.granular).reshape(-1))
+    )
+    assert (cm == flow.VOID).sum() == int(np.asarray(st.slot_active).sum()) > 0
+    np.testing.assert_allclose(
+        np.asarray(h.tonnes).sum(0) + np.asarray(st.owed), sched.sum(0), rtol=1e-12
+    )
+    # last moved / distance: a parcel moved in a period iff it is not where the
+    # period found it; distances are sums of steps of 1, sqrt 2, sqrt 3 cells
+    lm = np.asarray(st.parcel_last_moved)
+    moved = lm >= 0
+    assert moved.sum() > 0
+    assert np.all((np.asarray(st.parcel_distance) > 0) == moved)
+
+
+def test_sequential_period_split_is_the_same_law():
+    """Drawing a period's tonnes in two periods (half each) is the same law as one
+    period (the sequential order ends a period only when nothing can change, and
+    the next one starts with a round of draws, as the next round would). Compared
+    on the per-drawpoint diluent tonnes and the total moves, fixed keys."""
+    bm, dps, sched, _ = _interacting(threshold=2)
+    p = FlowParams(4.0, 0.0, 2, order="sequential")
+    R = 150
+    one = _stats(bm, dps, sched.sum(0, keepdims=True), p, "jax", 10, R)
+    two = _stats(bm, dps, sched, p, "jax", 11, R)
+    pv = _pvalues(one, two)
+    assert min(pv.values()) > P_REJECT, pv
+
+
+def test_sequential_no_grid_sized_copies_in_the_loop():
+    nx, ny, nz = 13, 11, 17  # sizes chosen so the padded grid size is unique
+    bm = flow.BlockModel(np.zeros((nx, ny, nz), np.int32), 2700.0, 1.0)
+    dps = flow.Drawpoints(["a", "b"], [(3, 5, 0), [(8, 5, 0), (9, 5, 0)]])
+    st = flow.init_state(bm, dps, log_capacity=100)
+    size = st.geometry.size
+    for thr in (1, 2):
+        p = FlowParams(4.0, 1.0, thr, order="sequential")
+        txt = (
+            jax.jit(lambda s, t, k, p=p: flow.run_period(s, t, p, key=k))
+            .lower(st, jnp.ones(2, st.parcel_density.dtype), jax.random.key(0))
+            .compile()
+            .as_text()
+        )
+        copies = [
+            ln for ln in txt.splitlines() if re.search(rf"\[{size}\]\S* copy\(", ln)
+        ]
+        # at most one copy at the entry of the period (the non-donated input)
+        assert len(copies) <= 1, copies
+
+
+# --- move for move where the rule leaves no choice ----------------------------
+
+
+def _chimney(nz=8):
+    # two caved columns side by side under air; n = 60 makes the centre above
+    # weigh 1 - 1e-9 when it is granular, else the side column is the only one
+    nx, ny = 4, 3
+    mat = np.zeros((nx, ny, nz), np.int32)
+    mat[:, :, nz // 2 :] = 1
+    cave = np.zeros(mat.shape, bool)
+    cave[1:3, 1, :] = True
+    air = np.zeros(mat.shape, bool)
+    air[:, :, nz - 1] = cave[:, :, nz - 1]
+    bm = flow.BlockModel(mat, 2700.0, 1.0, cave=cave, air=air)
+    return bm, flow.Drawpoints(["a", "b"], [(1, 1, 0), (2, 1, 0)])
+
+
+@needs_native
+@pytest.mark.parametrize("threshold", [1, 2, 3])
+def test_sequential_jax_equals_native_move_for_move(threshold):
+    bm, dps = _chimney()
+    t = float(bm.cell_tonnes[1, 1, 0])
+    sched = np.array([[3 * t, 2 * t], [t, 3 * t], [0.0, 2 * t], [2 * t, 0.0]])
+    p = FlowParams(60.0, 0.0, threshold, order="sequential")
+    out = {}
+    for backend in ("jax", "native"):
+        out[backend] = flow.simulate(
+            bm, dps, sched, p, key=jax.random.key(0), backend=backend, progress=False
+        )
+    (a, ha), (b, hb) = out["jax"], out["native"]
+    fields = ("grid", "slot_pos", "slot_active", "slot_birth", "log_marker",
+              "log_drawpoint", "log_period", "emit_count",
+              "parcel_last_moved")  # fmt: skip
+    for f in fields:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    np.testing.assert_allclose(a.parcel_distance, b.parcel_distance, rtol=1e-6)
+    for f in ("moves", "sweeps", "cells", "tonnes_by_material", "owed", "exhausted"):
+        np.testing.assert_array_equal(getattr(ha, f), getattr(hb, f), err_msg=f)
+    assert int(ha.moves.sum()) > 0 or threshold == 3
+    if threshold == 2:
+        # the voids wait for each other here, and the sweep order differs
+        sw, hs = flow.simulate(
+            bm, dps, sched, FlowParams(60.0, 0.0, 2), key=jax.random.key(0),
+            progress=False,
+        )  # fmt: skip
+        assert not np.array_equal(np.asarray(hs.moves), np.asarray(ha.moves))
+
+
+# --- agreement in law on interacting draws ------------------------------------
+
+
+def _interacting(threshold=1, m_fines=1.0):
+    """Three drawpoints 2 cells apart (movement zones overlap), ore under a fine
+    diluent, air above: the voids of different drawpoints meet on their way up."""
+    nx, ny, nz = 9, 7, 10
+    mat = np.zeros((nx, ny, nz), np.int32)
+    mat[:, :, 5:] = 1
+    d50 = np.where(mat == 1, 0.2, 1.0)
+    air = np.zeros(mat.shape, bool)
+    air[:, :, nz - 1] = True
+    bm = flow.BlockModel(mat, 2700.0, d50, air=air, cell_size=2.0)
+    if threshold == 1:
+        cells = [(2, 3, 0), (4, 3, 0), (6, 3, 0)]
+    else:  # footprints of two cells, so that threshold 2 lets voids climb
+        cells = [[(2, 3, 0), (2, 4, 0)], [(4, 3, 0), (4, 4, 0)],
+                 [(6, 3, 0), (6, 4, 0)]]  # fmt: skip
+    dps = flow.Drawpoints(["a", "b", "c"], cells)
+    t = float(bm.cell_tonnes[0, 0, 0])
+    sched = np.array([[14 * t, 10 * t, 14 * t], [10 * t, 14 * t, 10 * t]])
+    return bm, dps, sched, nz
+
+
+def _stats(bm, dps, sched, p, backend, seed, R):
+    """Per replicate: total moves, tonnes per drawpoint and material, and the
+    subsidence (air cells per plan column: its spread and its maximum)."""
+    keys = jax.random.split(jax.random.key(seed), R)
+    st, h = flow.simulate_ensemble(
+        bm, dps, sched, p, keys=keys, progress=False, backend=backend
+    )
+    g = st.geometry
+    grid = np.asarray(st.grid).reshape(R, g.sz, g.sy, g.sx)[:, : g.nz, 1:-1, 1:-1]
+    depth = (grid == flow.AIR).sum(axis=1).reshape(R, -1)  # (R, plan columns)
+    out = {"moves": np.asarray(h.moves).sum(1)}
+    bym = np.asarray(h.tonnes_by_material).sum(1)  # (R, D, M)
+    for d in range(bym.shape[1]):
+        for m in range(bym.shape[2]):
+            out[f"tonnes dp{d} mat{m}"] = bym[:, d, m]
+    out["subsidence spread"] = depth.std(axis=1)
+    out["subsidence max"] = depth.max(axis=1)
+    return out
+
+
+def _pvalues(a, b):
+    """Two-sample KS p-value per statistic (None where both are one constant)."""
+    pv = {}
+    for k in a:
+        if np.ptp(np.concatenate([a[k], b[k]])) == 0:
+            continue
+        pv[k] = stats.ks_2samp(a[k], b[k]).pvalue
+    return pv
+
+
+_CASES = {
+    "n4 m0 t1": dict(p=(4.0, 0.0, 1), threshold=1),
+    "n4 m1 t1": dict(p=(4.0, 1.0, 1), threshold=1),
+    "n4 m0 t2": dict(p=(4.0, 0.0, 2), threshold=2),
+}
+_ORDERS = [
+    "sequential",
+    pytest.param(
+        "sweep",
+        marks=pytest.mark.skipif(
+            not _native_supports("sweep"),
+            reason="the native kernel does not run the sweep order yet "
+            "(flow._native.native_supports('sweep') is absent or False)",
+        ),
+    ),
+]
+
+
+@needs_native
+@pytest.mark.parametrize("case", list(_CASES))
+@pytest.mark.parametrize("order", _ORDERS)
+def test_backends_agree_in_law_on_interacting_draws(order, case):
+    """Fixed keys, R = 200 replicates per backend. A statistic that the two
+    backends' laws share passes a KS test at p > 1e-3 with probability 0.999; with
+    ~9 statistics per case the chance that a correct pair of kernels fails a case
+    is below 1 % (Bonferroni), and the keys are fixed, so it either always passes
+    or always fails. KS on integer-valued statistics is conservative (it rejects
+    less often than its level), which errs towards passing; the power check below
+    shows the statistics do reject laws that really differ."""
+    c = _CASES[case]
+    bm, dps, sched, _ = _interacting(threshold=c["threshold"])
+    p = FlowParams(*c["p"], order=order)
+    R = 200
+    a = _stats(bm, dps, sched, p, "jax", 0, R)
+    b = _stats(bm, dps, sched, p, "native", 1, R)
+    assert not np.array_equal(a["moves"], b["moves"])  # independent streams
+    pv = _pvalues(a, b)
+    assert len(pv) >= 8
+    bad = {k: v for k, v in pv.items() if v <= P_REJECT}
+    assert not bad, (order, case, bad)
+
+
+@needs_native
+def test_agreement_statistics_have_power():
+    """The same statistics, same R, tell apart laws that differ: n = 4 vs n = 2
+    (native vs JAX, sequential order) and, at threshold 2, the sweep order vs the
+    sequential order (both on the JAX kernels)."""
+    bm, dps, sched, _ = _interacting(threshold=1)
+    R = 200
+    a = _stats(bm, dps, sched, FlowParams(4.0, 0.0, 1, "sequential"), "jax", 0, R)
+    b = _stats(bm, dps, sched, FlowParams(2.0, 0.0, 1, "sequential"), "native", 1, R)
+    pv = _pvalues(a, b)
+    assert min(pv.values()) < P_REJECT, pv
+    bm, dps, sched, _ = _interacting(threshold=2)
+    a = _stats(bm, dps, sched, FlowParams(4.0, 0.0, 2, "sequential"), "jax", 0, R)
+    b = _stats(bm, dps, sched, FlowParams(4.0, 0.0, 2, "sweep"), "jax", 1, R)
+    pv = _pvalues(a, b)
+    assert min(pv.values()) < P_REJECT, pv
