@@ -232,8 +232,15 @@ def test_sequential_period_split_is_the_same_law():
     """Drawing a period's tonnes in two periods (half each) is the same law as one
     period (the sequential order ends a period only when nothing can change, and
     the next one starts with a round of draws, as the next round would). Compared
-    on the per-drawpoint diluent tonnes and the total moves, fixed keys."""
-    bm, dps, sched, _ = _interacting(threshold=2)
+    on the same statistics as the backends below, fixed keys."""
+    bm, dps, _, _ = _interacting(threshold=2)
+    t = float(bm.cell_tonnes[0, 0, 0])
+    # The same tonnes for every drawpoint in each half, so the rounds of draws
+    # interleave the drawpoints the same way. Unequal halves are another
+    # schedule: the drawpoints paid off in the first period stop drawing while
+    # the others go on, where one period would have drawn all of them in turn.
+    # Threshold 2: voids wait, also across the end of the first period.
+    sched = np.full((2, 3), 12 * t)
     p = FlowParams(4.0, 0.0, 2, order="sequential")
     R = 150
     one = _stats(bm, dps, sched.sum(0, keepdims=True), p, "jax", 10, R)
@@ -346,7 +353,10 @@ def _stats(bm, dps, sched, p, backend, seed, R):
     grid = np.asarray(st.grid).reshape(R, g.sz, g.sy, g.sx)[:, : g.nz, 1:-1, 1:-1]
     depth = (grid == flow.AIR).sum(axis=1).reshape(R, -1)  # (R, plan columns)
     out = {"moves": np.asarray(h.moves).sum(1)}
-    bym = np.asarray(h.tonnes_by_material).sum(1)  # (R, D, M)
+    # rounded to a gram: the same cells summed in another order (over periods,
+    # or in another kernel) differ in the last bits, which KS would count as
+    # different values
+    bym = np.round(np.asarray(h.tonnes_by_material).sum(1), 6)  # (R, D, M)
     for d in range(bym.shape[1]):
         for m in range(bym.shape[2]):
             out[f"tonnes dp{d} mat{m}"] = bym[:, d, m]
@@ -410,14 +420,19 @@ def test_backends_agree_in_law_on_interacting_draws(order, case):
 @needs_native
 def test_agreement_statistics_have_power():
     """The same statistics, same R, tell apart laws that differ: n = 4 vs n = 2
-    (native vs JAX, sequential order) and, at threshold 2, the sweep order vs the
-    sequential order (both on the JAX kernels)."""
+    (native vs JAX, sequential order; measured min p: moves 3e-11, tonnes 1e-18,
+    subsidence spread 3e-11) and, at threshold 2, the sweep order vs the
+    sequential order (both on the JAX kernels; the sweep order makes about twice
+    the moves there, p ~ 1e-119). At threshold 1 the two orders were not told
+    apart on this problem with R = 200 (min p 0.09 at m = 0, 0.02 at m = 1)."""
     bm, dps, sched, _ = _interacting(threshold=1)
     R = 200
     a = _stats(bm, dps, sched, FlowParams(4.0, 0.0, 1, "sequential"), "jax", 0, R)
     b = _stats(bm, dps, sched, FlowParams(2.0, 0.0, 1, "sequential"), "native", 1, R)
     pv = _pvalues(a, b)
-    assert min(pv.values()) < P_REJECT, pv
+    # each kind of statistic rejects on its own
+    for kind in ("moves", "tonnes", "subsidence"):
+        assert min(v for k, v in pv.items() if k.startswith(kind)) < P_REJECT, pv
     bm, dps, sched, _ = _interacting(threshold=2)
     a = _stats(bm, dps, sched, FlowParams(4.0, 0.0, 2, "sequential"), "jax", 0, R)
     b = _stats(bm, dps, sched, FlowParams(4.0, 0.0, 2, "sweep"), "jax", 1, R)
