@@ -204,6 +204,27 @@ def test_sequential_exhausted_and_derived_outputs(sequential):
     sim.test_derived_outputs()
 
 
+@pytest.mark.parametrize("m", [0.0, 0.7])
+def test_sequential_score_matches_the_chosen_path(sequential, monkeypatch, m):
+    """The score sum of d/dn, d/dm log p(chosen) over a lone void's path, recomputed
+    in numpy from the grids (the native kernel's test, run on the JAX kernel)."""
+    import test_flow_native as nat
+
+    run = flow.run_period
+
+    def jax_run(*a, backend=None, **k):
+        return run(*a, backend="jax", **k)
+
+    monkeypatch.setattr(flow, "run_period", jax_run)
+    nat.test_score_matches_the_chosen_path(m)
+
+
+def test_sequential_expected_grad_one_choice_by_hand(sequential):
+    import test_flow_grad as grad
+
+    grad.test_dE_dn_dm_one_choice_by_hand("jax")
+
+
 def test_sequential_conserves_with_waiting_voids_across_periods():
     """Threshold 2 leaves voids waiting at the end of periods; they are carried
     over and retried. Every parcel is conserved, the grid's voids are the active
