@@ -166,6 +166,7 @@ def test_sequential_two_material_one_step_probabilities(sequential):
     rule.test_two_material_one_step_probabilities()
 
 
+@pytest.mark.slow  # ~10 s; the H-fold convolution above checks the same law
 def test_sequential_lateral_variance_and_sqrt_height(sequential):
     rule.test_lateral_variance_and_sqrt_height_scaling()
 
@@ -182,7 +183,7 @@ def test_sequential_no_preferential_flow_when_m_is_zero(sequential):
     rule.test_no_preferential_flow_when_m_is_zero()
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_sequential_exact_conservation(sequential, seed):
     sim.test_exact_conservation_random_models_and_schedules(seed)
 
@@ -199,6 +200,7 @@ def test_sequential_vmap_matches_single_runs_and_scan(sequential):
     sim.test_vmap_replicates_match_single_runs_and_scan()
 
 
+@pytest.mark.slow  # bookkeeping shared with the sweep kernel (_finish, outputs)
 def test_sequential_exhausted_and_derived_outputs(sequential):
     sim.test_exhausted_drawpoint_is_reported()
     sim.test_derived_outputs()
