@@ -251,6 +251,20 @@ def test_sequential_conserves_with_waiting_voids_across_periods():
     assert np.all((np.asarray(st.parcel_distance) > 0) == moved)
 
 
+def test_sequential_float32_mode():
+    with jax.enable_x64(False):
+        bm, dps, sched = sim._random_model(7)
+        assert bm.density.dtype == jnp.float32
+        p = FlowParams(4.0, 1.0, 2, order="sequential")
+        st, h = flow.simulate(bm, dps, sched, p, key=jax.random.key(0), progress=False)
+        assert h.tonnes.dtype == jnp.float32 and st.score.dtype == jnp.float32
+        assert int(h.moves.sum()) > 0
+        cm = np.asarray(flow.cell_markers(st))
+        now = np.concatenate([cm[cm >= 0], flow.extraction_log(st)["marker"]])
+        initial = np.flatnonzero(np.asarray(bm.granular).reshape(-1))
+        np.testing.assert_array_equal(np.sort(now), initial)
+
+
 def test_sequential_period_split_is_the_same_law():
     """Drawing a period's tonnes in two periods (half each) is the same law as one
     period (the sequential order ends a period only when nothing can change, and

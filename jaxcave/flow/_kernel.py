@@ -308,8 +308,10 @@ def run_period(
             (the compiled CPU kernel, an XLA custom call built at install, see
             ``jaxcave.flow._native``; without the prebuilt module it warns once
             and runs the JAX kernel) or ``"auto"`` (native on CPU, JAX on GPU).
-            For one ``params.order`` both follow the same law (docs/flow.md);
-            their random streams differ, each reproducible from ``key``.
+            For one ``params.order`` both follow the same law (docs/flow.md; a
+            native kernel without ``_native.native_supports`` runs the sequential
+            order whatever ``params.order`` says); their random streams differ,
+            each reproducible from ``key``.
 
     Returns:
         The state after the period and its :class:`PeriodRecord`.

@@ -14,15 +14,17 @@ those carried over from the last period) are retried oldest first (by
 changes nothing. The period ends after a round in which nothing changed. This is the
 native kernel's order (``jaxcave/flow/native/flow_ffi.cc``), move for move.
 
-Implementation (why: docs/performance.md): one
-void at a time is a state machine. Each *step* either lets the void being carried
-make one move (or end its carry), or makes the next draw attempt of the round, or
-picks the next waiting void of a retry pass (and makes its first attempt), or closes
-a pass or a round. A step is branch-free: all grid reads first, in one gather, then
-one scatter of at most three cells, so XLA updates the grid in place (no grid-sized
-copy per step, tested). Steps run in fixed-trip chunks inside a ``while_loop``, so
-under ``vmap`` the batched loop test (a select over the whole carry) runs once per
-chunk, not per move; a finished replicate's steps write nothing.
+Implementation (why: XLA copies a carried grid whenever a value read from it is
+consumed after the next write to it, and a vmapped ``while_loop`` selects over its
+whole carry every iteration): one void at a time is a state machine. Each *step*
+either lets the void being carried make one move (or end its carry), or makes the
+next draw attempt of the round, or picks the next waiting void of a retry pass (and
+makes its first attempt), or closes a pass or a round. A step is branch-free: all
+grid reads first, in one gather, then one scatter of at most three cells, so XLA
+updates the grid in place (no grid-sized copy per step, tested). Steps run in
+fixed-trip chunks inside a ``while_loop``, so under ``vmap`` the batched loop test
+(a select over the whole carry) runs once per chunk, not per move; a finished
+replicate's steps write nothing.
 
 Randomness: step ``t`` of a period uses ``uniform(fold_in(fold_in(key, period),
 t))``, so the same key gives the same run, any period replays from its state, and
