@@ -17,6 +17,7 @@ from ..parallel._sharding import (
     pad_batch,
     replicate_mesh,
 )
+from ._checkpoint import load_checkpoint, save_checkpoint
 from ._kernel import PeriodRecord, run_period
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
 from ._native import resolve_backend
@@ -387,14 +388,3 @@ def simulate_scan(
         return run_period(st, t, params, key=key, backend=backend)
 
     return jax.lax.scan(body, state, schedule)
-
-
-def save_checkpoint(path, state: FlowState) -> None:
-    """Write a state to ``path`` (equinox leaf serialisation)."""
-    eqx.tree_serialise_leaves(path, state)
-
-
-def load_checkpoint(path, like: FlowState) -> FlowState:
-    """Read a state written by :func:`save_checkpoint`; ``like`` is a state of the
-    same problem (e.g. ``init_state`` with the same log capacity)."""
-    return eqx.tree_deserialise_leaves(path, like)

@@ -9,7 +9,8 @@ continues from it. Because period ``p`` draws its randomness from
 ``fold_in(key, p)`` and the state carries everything else (markers, owed tonnes,
 the extraction log), a resumed run is bit for bit the uninterrupted one (tested).
 
-File layout (format 2)::
+The file is jaxcave's one checkpoint format (:mod:`jaxcave._checkpoint_file`,
+format 2, also written by :func:`jaxcave.flow.save_checkpoint`)::
 
     b"JAXCAVE-CHECKPOINT\\n" | header length (uint64, little endian) |
     header (JSON: format, identity, periods_done, dtype and shape of every leaf) |
@@ -43,16 +44,16 @@ fragmentation, ``K`` must be a multiple of the stress interval.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import os
-import struct
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from .._fs import OutputError, exclusive_file
+from .. import _checkpoint_file as _file
+from .._checkpoint_file import FORMAT
+from .._fs import OutputError
 from ..flow._state import ROCK, SHARED_FIELDS, VOID, replicate
 from ._errors import ScenarioError
 from ._scenario import Scenario
@@ -65,12 +66,10 @@ __all__ = [
     "run_identity",
 ]
 
-FORMAT = 2
-MAGIC = b"JAXCAVE-CHECKPOINT\n"
+MAGIC = _file.MAGIC  # the file's first bytes (read by the tests)
 FILE = "checkpoint.jxc"
 _TMP = ".tmp-"
-_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
-_DIRFLAGS = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | _NOFOLLOW
+_DIRFLAGS = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | _file.NOFOLLOW
 
 
 def run_identity(
@@ -160,48 +159,21 @@ class Checkpoint:
     def save(self, tree, periods_done: int) -> None:
         """Write ``tree`` (e.g. states and history) after ``periods_done`` periods,
         as one file replaced atomically."""
-        flat = jax.tree_util.tree_flatten_with_path(tree)[0]
-        paths = [jax.tree_util.keystr(k) for k, _ in flat]
-        leaves = [np.asarray(x, order="C") for _, x in flat]
+        paths, leaves = _file.flatten(tree)
         header = {
             "format": FORMAT,
             "identity": self.identity,
             "periods_done": int(periods_done),
             # the path names the leaf in messages (and for a reader of the file)
-            "leaves": [
-                {"path": k, "dtype": x.dtype.str, "shape": list(x.shape)}
-                for k, x in zip(paths, leaves, strict=True)
-            ],
+            "leaves": _file.leaf_specs(paths, leaves),
         }
-        blob = json.dumps(header, sort_keys=True).encode()
         with self._dir_fd(create=True) as dfd:
-            name, fd = exclusive_file(self.dir, _TMP, dir_fd=dfd)
             try:
-                with os.fdopen(fd, "wb") as f:
-                    h = hashlib.sha256()
-                    for part in (MAGIC, struct.pack("<Q", len(blob)), blob):
-                        f.write(part)
-                        h.update(part)
-                    for x in leaves:
-                        b = memoryview(x.reshape(-1).view(np.uint8))
-                        f.write(b)
-                        h.update(b)
-                    f.write(h.digest())
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(name, FILE, src_dir_fd=dfd, dst_dir_fd=dfd)
-                with contextlib.suppress(OSError):
-                    os.fsync(dfd)
+                _file.write_atomic(self.dir, dfd, FILE, _TMP, header, leaves)
             except OSError as e:
-                with contextlib.suppress(OSError):
-                    os.unlink(name, dir_fd=dfd)
                 raise OutputError(
                     self.path, f"cannot write the checkpoint: {e.strerror or e}"
                 ) from None
-            except BaseException:
-                with contextlib.suppress(OSError):
-                    os.unlink(name, dir_fd=dfd)
-                raise
 
     # ------------------------------------------------------------------ load
     def _damaged(self, why: str) -> ScenarioError:
@@ -218,30 +190,15 @@ class Checkpoint:
                 f"{self.dir} or run without --resume",
             )
         try:
-            fd = os.open(self.path, os.O_RDONLY | _NOFOLLOW)
+            raw = _file.read_nofollow(self.path)
         except OSError as e:
             raise ScenarioError(
                 self.path, f"cannot read the checkpoint: {e.strerror}"
             ) from None
-        with os.fdopen(fd, "rb") as f:
-            raw = f.read()
-        if len(raw) < len(MAGIC) + 8 + 32 or not raw.startswith(MAGIC):
-            raise self._damaged(
-                "empty" if not raw else "not a jaxcave checkpoint, or truncated"
-            )
-        if hashlib.sha256(raw[:-32]).digest() != raw[-32:]:
-            raise self._damaged("checksum mismatch: truncated or altered")
-        (n,) = struct.unpack("<Q", raw[len(MAGIC) : len(MAGIC) + 8])
-        start = len(MAGIC) + 8
-        if n > len(raw) - start - 32:
-            raise self._damaged("header length out of range")
         try:
-            header = json.loads(raw[start : start + n])
-        except ValueError:
-            raise self._damaged("unreadable header") from None
-        if not isinstance(header, dict):
-            raise self._damaged("unreadable header")
-        return header, raw[start + n : -32]
+            return _file.decode(raw)
+        except _file.Damaged as e:
+            raise self._damaged(str(e)) from None
 
     def header(self) -> dict:
         """The checkpoint's header (format, identity, ``periods_done``, the
@@ -300,38 +257,19 @@ class Checkpoint:
         self._refuse_link()
         header, payload = self._read()
         done = self._check_header(header)
-        specs = header.get("leaves")
         want, treedef = jax.tree.flatten(template)
         names = [
             jax.tree_util.keystr(k)
             for k, _ in jax.tree_util.tree_flatten_with_path(template)[0]
         ]
-        if not isinstance(specs, list) or len(specs) != len(want):
-            raise ScenarioError(self.path, _MISMATCH)
-        got, off = [], 0
-        for spec, w in zip(specs, want, strict=True):
-            try:
-                dt = np.dtype(spec["dtype"])
-                shape = tuple(int(s) for s in spec["shape"])
-            except (TypeError, KeyError, ValueError):
-                raise self._damaged("a leaf without dtype or shape") from None
-            if dt != np.asarray(w).dtype or len(shape) != np.ndim(w) or dt.hasobject:
-                raise ScenarioError(
-                    self.path,
-                    f"{_MISMATCH} (leaf {len(got)} {names[len(got)]}: {dt} {shape}, "
-                    "expected "
-                    f"{np.asarray(w).dtype} of rank {np.ndim(w)})",
-                )
-            if any(s < 0 for s in shape):
-                raise self._damaged(f"negative shape {shape}")
-            nbytes = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
-            if off + nbytes > len(payload):
-                raise self._damaged("the arrays are shorter than the header says")
-            got.append(np.frombuffer(payload, dt, nbytes // dt.itemsize, off)
-                       .reshape(shape).copy())  # fmt: skip
-            off += nbytes
-        if off != len(payload):
-            raise self._damaged("the arrays are longer than the header says")
+        try:
+            got = _file.unpack_leaves(header.get("leaves"), payload, want, names,
+                                      same_shape=False)  # fmt: skip
+        except _file.Mismatch as e:
+            msg = _MISMATCH if e.detail is None else f"{_MISMATCH} ({e.detail})"
+            raise ScenarioError(self.path, msg) from None
+        except _file.Damaged as e:
+            raise self._damaged(str(e)) from None
         tree = jax.tree.unflatten(treedef, got)
         if validate is not None:
             try:
