@@ -312,3 +312,31 @@ def test_a_missing_file_or_folder(run, tmp_path):
         flow.load_checkpoint(tmp_path / "nope.jxc", _like(run))
     with pytest.raises(FileNotFoundError, match="cannot write here"):
         flow.save_checkpoint(tmp_path / "no" / "c.jxc", run[6])
+
+
+def test_a_grown_cave_round_trips_and_passes_the_checks(tmp_path):
+    # cave growth turns solid rock into parcels: the checks allow it, against an
+    # initial `like` too (the state is a reachable one)
+    from jaxcave.flow import _cave as C
+
+    nx, ny, nz = 7, 7, 14
+    cave = np.zeros((nx, ny, nz), bool)
+    cave[:, :, :5] = True
+    bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cave=cave)
+    dps = flow.Drawpoints(["a", "b"], [(2, 3, 0), (4, 3, 0)])
+    shapes = np.zeros((3, nx, ny, nz), bool)
+    for p, top in enumerate((5, 8, 11)):
+        shapes[p, :, :, :top] = True
+    sched = np.full((3, 2), 12 * 16.0)
+    spec = C.CaveSpec(swell=1.1, repose_deg=38.0)
+    run = C.simulate_cave(bm, dps, sched, flow.FlowParams(4.0), spec,
+                          key=jax.random.key(0), shapes=shapes, progress=False)  # fmt: skip
+    st = run.state
+    assert int(np.sum(np.asarray(st.grid) >= 0)) + int(st.log_count) > int(cave.sum())
+    path = tmp_path / "cave.jxc"
+    flow.save_checkpoint(path, st)
+    like = flow.init_state(bm, dps, log_capacity=st.geometry.log_capacity)
+    _assert_same(flow.load_checkpoint(path, like), st)
+    # and the initial state itself
+    flow.save_checkpoint(path, like, overwrite=True)
+    _assert_same(flow.load_checkpoint(path, like), like)

@@ -86,7 +86,7 @@ def test_checkpoint_resume_is_identical(tmp_path):
         key=key,
         state=flow.init_state(bm, dps, log_capacity=full.geometry.log_capacity),
     )
-    path = tmp_path / "state.eqx"
+    path = tmp_path / "state.jxc"
     flow.save_checkpoint(path, half)
     like = flow.init_state(bm, dps, log_capacity=full.geometry.log_capacity)
     resumed = flow.load_checkpoint(path, like)
