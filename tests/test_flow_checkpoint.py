@@ -329,8 +329,9 @@ def test_a_grown_cave_round_trips_and_passes_the_checks(tmp_path):
         shapes[p, :, :, :top] = True
     sched = np.full((3, 2), 12 * 16.0)
     spec = C.CaveSpec(swell=1.1, repose_deg=38.0)
-    run = C.simulate_cave(bm, dps, sched, flow.FlowParams(4.0), spec,
-                          key=jax.random.key(0), shapes=shapes, progress=False)  # fmt: skip
+    key = jax.random.key(0)
+    run = C.simulate_cave(bm, dps, sched, flow.FlowParams(4.0), spec, key=key,
+                          shapes=shapes, progress=False)  # fmt: skip
     st = run.state
     assert int(np.sum(np.asarray(st.grid) >= 0)) + int(st.log_count) > int(cave.sum())
     path = tmp_path / "cave.jxc"
