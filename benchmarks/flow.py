@@ -148,7 +148,9 @@ def run_one(bm, dps, cells_per_dp, backend, periods=1, order="sequential"):
     p = flow.FlowParams(**PARAMS, order=order)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     per = cells_per_dp // periods
-    st = flow.init_state(bm, dps, log_capacity=len(dps) * per * periods + 8)
+    # a margin: owed tonnes are float32 here, and over ~10^4 cells per drawpoint
+    # their rounding can let a drawpoint draw a cell or two more than scheduled
+    st = flow.init_state(bm, dps, log_capacity=len(dps) * (per * periods + 16) + 8)
     tonnes = jnp.full((len(dps),), per * t_cell, jnp.float32)
     key = jax.random.key(0)
     comp, keep, t_compile = _compiled_period(st, tonnes, p, key, backend, False)
@@ -231,7 +233,8 @@ def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
         "gc.collect(); r0 = b.rss('VmRSS');"
         "open('/proc/self/clear_refs', 'w').write('5');"  # reset the peak (VmHWM)
         + (
-            f"b.run_one(bm, dps, {cells_per_dp}, {backend!r}, periods=2)"
+            f"b.run_one(bm, dps, {cells_per_dp}, {backend!r}, periods=2, "
+            f"order={'sweep' if backend == 'jax' else 'sequential'!r})"
             if case == "one"
             else f"b.run_ensemble(bm, dps, {cells_per_dp}, {R}, {backend!r})"
         )
