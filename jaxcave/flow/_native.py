@@ -17,10 +17,11 @@ backend warns once and runs the JAX kernel instead (:func:`native_available` say
 which).
 
 The JAX kernel stays the reference: both follow the same single-void law (Eq. 4) and
-pass the same exact statistical tests (tests/test_flow_native.py); they differ in the
-processing order of concurrent voids (docs/flow.md) and in the random stream. The
-native seed is ``jax.random.bits(fold_in(key, period), (2,), uint32)``, so the same
-key reproduces a run and any period replays from its state.
+pass the same exact statistical tests (tests/test_flow_native.py), run both processing
+orders of ``FlowParams.order`` (docs/flow.md; tested to agree in law per order in
+tests/test_flow_order.py) and differ in the random stream. The native seed is
+``jax.random.bits(fold_in(key, period), (2,), uint32)``, so the same key reproduces a
+run and any period replays from its state.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._model import FlowParams
+from ._model import ORDERS, FlowParams
 from ._state import FlowState
 
 __all__ = [
@@ -53,6 +54,7 @@ _TARGET = "jaxcave_flow_period"
 _ABI = 3
 # FlowParams.order -> the kernel's order code (flow_ffi.cc)
 _ORDERS = {"sweep": 0, "sequential": 1}
+assert set(_ORDERS) == set(ORDERS)
 _MODULE = "jaxcave.flow._flow_ffi"
 _lock = threading.Lock()
 _warned = False
@@ -283,13 +285,8 @@ def run_period_native(
         seed,
         nm,
     ]
-    order = getattr(params, "order", "sequential")
-    if order not in _ORDERS:
-        raise ValueError(
-            f"FlowParams.order={order!r}: expected one of {tuple(_ORDERS)}"
-        )
-    fn = _kernel(
-        geo.sx, geo.sy, geo.sz, int(params.threshold), _ORDERS[order],
+    fn = _kernel(  # params.order was validated by FlowParams
+        geo.sx, geo.sy, geo.sz, int(params.threshold), _ORDERS[params.order],
         float(geo.cell_size), geo.n_materials,
     )  # fmt: skip
     res = fn(*mut, *ro)

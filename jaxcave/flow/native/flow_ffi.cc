@@ -293,16 +293,72 @@ struct Replicate {
     __builtin_prefetch(a_ + P.sx);                   \
   } while (0)
 
-  // No granular candidate above the void at v: it leaves as air under air, waits
-  // under a void in flight, else settles as a gap. True if it retired.
-  bool settle(int64_t s, int64_t v, const int32_t* mk) {
-    if (mk[4] != kAir) {
-      for (int r = 0; r < 9; r++)
-        if (mk[r] == kVoid) return false;
+  // Inverse-CDF choice among the 9 weights w (total > u >= 0): the first candidate
+  // whose running sum exceeds u; the last positive one when round-off put u on the
+  // total. A branchy loop on purpose: the processor runs ahead along the predicted
+  // choice (a branch-free count measured 2-4x slower, docs/performance.md).
+  static inline int choose(const double* w, double u) {
+    int last = 0;
+    double acc = 0.0;
+    for (int j = 0; j < 9; j++) {
+      if (w[j] > 0.0) {
+        last = j;
+        acc += w[j];
+        if (acc > u) return j;
+      }
     }
-    grid[v] = mk[4] == kAir ? kAir : kGap;
+    return last;
+  }
+
+  // No granular candidate among the 9 cells mk above a void: it leaves as air under
+  // air (the free surface subsides), waits under a void in flight (0), else
+  // settles as a gap.
+  static int32_t retire_code(const int32_t* mk) {
+    if (mk[4] == kAir) return kAir;
+    for (int r = 0; r < 9; r++)
+      if (mk[r] == kVoid) return 0;
+    return kGap;
+  }
+
+  // retire_code applied now to the void of slot s at v; true if it retired.
+  bool settle(int64_t s, int64_t v, const int32_t* mk) {
+    const int32_t code = retire_code(mk);
+    if (code == 0) return false;
+    grid[v] = code;
     sact[s] = false;
     return true;
+  }
+
+  // The cell drawpoint d draws next: its first granular footprint cell, footprint
+  // cells in turn from its emit count; -1 if none.
+  int64_t footprint_cell(int64_t d) const {
+    const int64_t F = P.F, e = emit[d];
+    for (int64_t f = 0; f < F; f++) {
+      const int64_t x = dpc[d * F + (e + f) % F];
+      if (x >= 0 && grid[x] >= 0) return x;
+    }
+    return -1;
+  }
+
+  // Drawpoint d draws parcel mk (t tonnes): the owed tonnes, the period's
+  // accumulators and the extraction log; returns the log index (the void's age).
+  int32_t book_draw(int64_t d, int32_t mk, Rp t) {
+    const int64_t M = P.M, A = P.A, N = P.N;
+    owed[d] -= t;
+    tonnes[d] += t;
+    bymat[d * M + pmat[mk]] += t;
+    cells[d] += 1;
+    d50sum[d] += t * pd50[mk];
+    for (int64_t a = 0; a < A; a++) attrsum[d * A + a] += t * pattr[a * N + mk];
+    const int32_t lc = *lcount;
+    if (lc < P.L) {
+      lmk[lc] = mk;
+      ldp[lc] = (int32_t)d;
+      lper[lc] = period;
+    }
+    *lcount = lc + 1;
+    emit[d] += 1;
+    return lc;
   }
 
   // The threshold (Eqs. 2-3): voids and gaps in the 3x3x2 neighbourhood of v.
@@ -337,16 +393,7 @@ struct Replicate {
       }
       if (P.thr > 1 && !enough_voids(v)) break;
       const double u = rng.uniform() * tot;
-      int j = 0, last = 0;
-      double acc = 0.0;
-      for (j = 0; j < 9; j++) {
-        if (w[j] > 0.0) {
-          last = j;
-          acc += w[j];
-          if (acc > u) break;
-        }
-      }
-      if (j == 9) j = last;  // round-off put u on the total
+      const int j = choose(w, u);
       {  // d/dn log p_j = E_p[ln d] - ln d_j; E_p[ln d] by the granular mask
         unsigned mask = 0;
         for (int r = 0; r < 9; r++) mask |= (unsigned)(mk[r] >= 0) << r;
@@ -396,16 +443,7 @@ struct Replicate {
       }
       if (P.thr > 1 && !enough_voids(v)) break;
       const double u = rng.uniform() * tot;
-      int j = 0, last = 0;
-      double acc = 0.0;
-      for (j = 0; j < 9; j++) {
-        if (w[j] > 0.0) {
-          last = j;
-          acc += w[j];
-          if (acc > u) break;
-        }
-      }
-      if (j == 9) j = last;  // round-off put u on the total
+      const int j = choose(w, u);
       if (nc > 1) {  // d log p_j / d(n, m); a single candidate contributes 0
         double en = 0.0, em = 0.0;
         for (int r = 0; r < 9; r++) {
@@ -457,7 +495,7 @@ struct Replicate {
   static constexpr int32_t kFree = 0x7F7F7F7F;
 
   bool sweep(Rng& rng, bool parity) {
-    const int64_t D = P.D, F = P.F, R = P.R, L = P.L, M = P.M, A = P.A, N = P.N;
+    const int64_t D = P.D, R = P.R;
     const int64_t V = D * R;
     const Rp cs3 = (Rp)(P.cs * P.cs * P.cs / 1000.0);
     bool progress = false;
@@ -465,23 +503,14 @@ struct Replicate {
     std::vector<Draw>& draws = draw_buf;
     draws.clear();
     for (int64_t d = 0; d < D; d++) {
-      const int64_t e = emit[d];
-      int64_t cell = -1;
-      for (int64_t f = 0; f < F; f++) {
-        const int64_t x = dpc[d * F + (e + f) % F];
-        if (x >= 0 && grid[x] >= 0) {
-          cell = x;
-          break;
-        }
-      }
+      const int64_t cell = footprint_cell(d);
       if (cell < 0) continue;
       const int32_t mk = grid[cell];
       const Rp t = pdens[mk] * cs3;
       ref[d] = t;
-      const int64_t sl = d * R + e % R;
+      const int64_t sl = d * R + emit[d] % R;
       if (!parity || sact[sl] || !(owed[d] >= (Rp)0.5 * t)) continue;
-      draws.push_back({cell, sl, mk, t});
-      draws.back().slot = sl | (d << 32);  // keep d with the slot
+      draws.push_back({cell, sl | (d << 32), mk, t});
     }
     // --- reads: every void's choice, against the start-of-sweep grid ---
     choice.clear();
@@ -521,26 +550,16 @@ struct Replicate {
         tot += w[r];
       }
       if (!(tot > 0.0)) {  // no granular candidate: air under air, wait, or gap
-        bool void_above = false;
-        for (int r = 0; r < 9; r++) void_above |= (mk[r] == kVoid);
-        if (mk[4] == kAir || !void_above) {
+        const int32_t code = retire_code(mk);
+        if (code != 0) {
           retire.push_back(sl);
-          retire_val.push_back(mk[4] == kAir ? kAir : kGap);
+          retire_val.push_back(code);
         }
         continue;
       }
       if (P.thr > 1 && !enough_voids(v)) continue;
       const double u = rng.uniform() * tot;
-      int j = 0, last = 0;
-      double acc = 0.0;
-      for (j = 0; j < 9; j++) {
-        if (w[j] > 0.0) {
-          last = j;
-          acc += w[j];
-          if (acc > u) break;
-        }
-      }
-      if (j == 9) j = last;
+      const int j = choose(w, u);
       if (nc > 1) {
         double en = 0.0, em = 0.0;
         for (int r = 0; r < 9; r++) {
@@ -584,26 +603,11 @@ struct Replicate {
     }
     for (const Draw& dr : draws) {
       const int64_t d = dr.slot >> 32, sl = dr.slot & 0xFFFFFFFF;
-      const int32_t mk = dr.mk;
-      const Rp t = dr.t;
-      owed[d] -= t;
-      tonnes[d] += t;
-      bymat[d * M + pmat[mk]] += t;
-      cells[d] += 1;
-      d50sum[d] += t * pd50[mk];
-      for (int64_t a = 0; a < A; a++) attrsum[d * A + a] += t * pattr[a * N + mk];
-      const int32_t lc = *lcount;
-      if (lc < L) {
-        lmk[lc] = mk;
-        ldp[lc] = (int32_t)d;
-        lper[lc] = period;
-      }
-      *lcount = lc + 1;
+      const int32_t lc = book_draw(d, dr.mk, dr.t);
       grid[dr.cell] = kVoid;
       spos[sl] = (int32_t)dr.cell;
       sbirth[sl] = lc;
       sact[sl] = true;
-      emit[d] += 1;
       progress = true;
     }
     return progress;
@@ -623,7 +627,7 @@ struct Replicate {
   }
 
   void run() {
-    const int64_t sx = P.sx, sy = P.sy, D = P.D, F = P.F, R = P.R, L = P.L;
+    const int64_t sx = P.sx, sy = P.sy, D = P.D, R = P.R;
     const int64_t M = P.M, A = P.A, N = P.N, V = D * R;
     const Rp cs3 = (Rp)(P.cs * P.cs * P.cs / 1000.0);
     for (int dy = -1, r = 0; dy <= 1; dy++)
@@ -670,34 +674,14 @@ struct Replicate {
       bool progress = false;
       // a round of draws: each drawpoint owing at least half a cell draws one
       for (int64_t d = 0; d < D; d++) {
-        const int64_t e = emit[d];
-        int64_t cell = -1;
-        for (int64_t f = 0; f < F; f++) {
-          const int64_t x = dpc[d * F + (e + f) % F];
-          if (x >= 0 && grid[x] >= 0) {
-            cell = x;
-            break;
-          }
-        }
+        const int64_t cell = footprint_cell(d);
         if (cell < 0) continue;
         const int32_t mk = grid[cell];
         const Rp t = pdens[mk] * cs3;
         ref[d] = t;
-        const int64_t s = d * R + e % R;
+        const int64_t s = d * R + emit[d] % R;
         if (sact[s] || !(owed[d] >= (Rp)0.5 * t)) continue;
-        owed[d] -= t;
-        tonnes[d] += t;
-        bymat[d * M + pmat[mk]] += t;
-        cells[d] += 1;
-        d50sum[d] += t * pd50[mk];
-        for (int64_t a = 0; a < A; a++) attrsum[d * A + a] += t * pattr[a * N + mk];
-        const int32_t lc = *lcount;
-        if (lc < L) {
-          lmk[lc] = mk;
-          ldp[lc] = (int32_t)d;
-          lper[lc] = period;
-        }
-        *lcount = lc + 1;
+        const int32_t lc = book_draw(d, mk, t);
         // the drawn parcel leaves with its records: it moved this period if it is
         // not where the period found it (parcels only move down)
         if (grid0[cell] != mk) {
@@ -708,7 +692,6 @@ struct Replicate {
         spos[s] = (int32_t)cell;
         sbirth[s] = lc;
         sact[s] = true;
-        emit[d] = (int32_t)(e + 1);
         progress = true;
         carry(rng, s);
         if (sact[s]) pend.push_back({s, lc});
