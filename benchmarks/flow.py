@@ -14,7 +14,9 @@ benchmarks/_build/) on the same work, and divided by their mean rate (the load o
 shared machine drifts). Rates are void moves per second; compile (trace + XLA) time
 is reported apart from run time. The ensemble row compares the replicate throughput
 of one batched call (backend="native": replicates on threads, JAXCAVE_FLOW_THREADS
-= 1, 2, all cores) with R sequential C runs. Memory rows run each case in a fresh
+= 1, 2, all cores) with R sequential C runs; beside it, k C loops run at once in
+threads (k = 2, all cores) show how far the machine's cores scale on this work, the
+bound of any k-thread ensemble against one C loop. Memory rows run each case in a fresh
 child process and report its peak resident memory minus that of the same process
 before the run (the block model and jax loaded), per replicate, and as a multiple of
 the int32 grid. float32 (JAX's default).
@@ -129,6 +131,32 @@ def run_c(lib, st0, cells_per_dp, seed=12345):
         cpu_s=time.process_time() - p0,
         moves=int(moves),
         cells=drawn.value,
+    )
+
+
+def run_c_parallel(lib, st0, cells_per_dp, k):
+    """``k`` C loops at once, in threads (ctypes releases the GIL), each on its own
+    copy of the grid: how the machine's cores scale on this latency-bound work, the
+    most any k-thread ensemble can gain over one C loop."""
+    import threading
+
+    out = [None] * k
+
+    def one(i):
+        out[i] = run_c(lib, st0, cells_per_dp, seed=12345 + i)
+
+    th = [threading.Thread(target=one, args=(i,)) for i in range(k)]
+    t0 = time.perf_counter()
+    for t in th:
+        t.start()
+    for t in th:
+        t.join()
+    wall = time.perf_counter() - t0
+    return dict(
+        run_s=wall,
+        cpu_s=sum(o["cpu_s"] for o in out),
+        moves=sum(o["moves"] for o in out),
+        cells=sum(o["cells"] for o in out),
     )
 
 
@@ -393,6 +421,16 @@ def main():
         c = run_c(lib, st0, ens_cells)
         show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
         threads = sorted({1, 2, cores}) if native else []
+        for k in sorted({2, cores}):
+            # the machine's own scaling: k C loops at once against one
+            r, c = bracketed(
+                lib,
+                st0,
+                ens_cells,
+                lambda k=k: run_c_parallel(lib, st0, ens_cells, k),
+                c,
+            )
+            show(dict(case=f"C loop, {k} at once (threads), {n:,} cells each", **r))
         for th in threads:
             os.environ["JAXCAVE_FLOW_THREADS"] = str(th)
             r, c = bracketed(

@@ -2,7 +2,8 @@
 
 - ``order`` is validated, static, and survives jit, vmap, ``tree_at`` and the
   places that rebuild parameters (gradients, fits, the scenario runner).
-- The pure-JAX sequential kernel passes the exact tests of the sweep kernel
+- The sequential order, in the pure-JAX kernel and in the native one, passes the
+  exact tests of the sweep kernel
   (tests/test_flow_rule.py, tests/test_flow_simulate.py: H-fold convolution of the
   3x3 kernel, two-material Eq. 4, lateral variance, threshold, air gap, m = 0,
   exact conservation, determinism, checkpoint/resume, vmap = single runs): a
@@ -148,13 +149,22 @@ def test_scenario_key_flow_order(tmp_path):
 # --- the sequential JAX kernel passes the exact tests unchanged ---------------
 
 
-@pytest.fixture
-def sequential(monkeypatch):
+@pytest.fixture(params=["jax", "native"])
+def sequential(request, monkeypatch):
     """``flow.FlowParams`` defaults to the sequential order (the tests of
-    test_flow_rule / test_flow_simulate build their parameters through it)."""
+    test_flow_rule / test_flow_simulate build their parameters through it), on each
+    backend (the native kernel's sequential order works in its own grid layout, so
+    it gets the exact tests too)."""
     seq = functools.partial(FlowParams, order="sequential")
     monkeypatch.setattr(flow, "FlowParams", seq)
     assert flow.FlowParams(4.0).order == "sequential"
+    if request.param == "native":
+        if not flow.native_available():
+            pytest.skip("the native flow kernel was not built")
+        for name in ("run_period", "simulate", "simulate_ensemble", "simulate_scan"):
+            f = getattr(flow, name)
+            monkeypatch.setattr(flow, name, functools.partial(f, backend="native"))
+    return request.param
 
 
 @pytest.mark.parametrize("n", [0.0, 2.0, 4.0])
@@ -209,19 +219,21 @@ def test_sequential_exhausted_and_derived_outputs(sequential):
 @pytest.mark.parametrize("m", [0.0, 0.7])
 def test_sequential_score_matches_the_chosen_path(sequential, monkeypatch, m):
     """The score sum of d/dn, d/dm log p(chosen) over a lone void's path, recomputed
-    in numpy from the grids (the native kernel's test, run on the JAX kernel)."""
+    in numpy from the grids (the native kernel's test, run on each backend)."""
     import test_flow_native as nat
 
     run = flow.run_period
 
-    def jax_run(*a, backend=None, **k):
-        return run(*a, backend="jax", **k)
+    def run_on(*a, backend=None, **k):
+        return run(*a, backend=sequential, **k)
 
-    monkeypatch.setattr(flow, "run_period", jax_run)
+    monkeypatch.setattr(flow, "run_period", run_on)
     nat.test_score_matches_the_chosen_path(m)
 
 
 def test_sequential_expected_grad_one_choice_by_hand(sequential):
+    if sequential == "native":
+        pytest.skip("flow.expected_grad by hand: the JAX kernel's test")
     import test_flow_grad as grad
 
     grad.test_dE_dn_dm_one_choice_by_hand("jax")

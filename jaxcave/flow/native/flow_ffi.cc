@@ -20,14 +20,16 @@
 //   (threshold, a void in flight above) stay in their slot and are retried, oldest
 //   first, after every round of draws until nothing changes.
 //
-// Why this layout (docs/performance.md): a move is bound by memory latency (the level
-// above is a plane, ~120 KB, away). The sequential carry works on a copy of the
-// 4-byte marker grid in huge pages and does what the plain C loop does, plus
-// appending (position, choice) to the void's trail; the distance gained by each
-// moved parcel is carried by position after each carry (off the chain of dependent
-// reads) and booked per parcel once at the end of the period. The sweep order books
-// distance and last-moved period per parcel at each move, the misses overlapped by
-// prefetching a few voids ahead (the voids of a sweep are independent).
+// Why this layout (docs/performance.md): a move is bound by memory latency. In the
+// state's grid the level above is a plane (~120 KB) away, so every move of a carried
+// void reads new lines. The sequential order therefore works on a transposed copy,
+// z fastest, of 8-byte cells (marker, distance gained this period): a void's next
+// reads lie in the lines of its last ones, a line ahead is prefetched in the 9
+// columns around it, and the distance moves with the marker in the same line. The
+// records of the parcels that moved (last-moved period, distance) are booked as the
+// copy is written back. The sweep order books distance and last-moved period per
+// parcel at each move, the misses overlapped by prefetching a few voids ahead (the
+// voids of a sweep are independent).
 // d50 enters through a per-worker table of (ln d50, d50^-m) filled at first touch.
 //
 // Batches (vmap): every argument has either no leading axis or one leading axis of
@@ -48,10 +50,14 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#if defined(__SSE2__) && defined(__x86_64__)
+#include <emmintrin.h>
+#endif
 #include <mutex>
 #include <sys/mman.h>
 #include <string>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -134,18 +140,51 @@ struct Tab {  // per parcel, filled at first touch: ln d50 and d50^-m (NaN = not
   float lnd, w;
 };
 
+// ---- grids -------------------------------------------------------------------------
+// The sweep order works on a copy of the state's grid, (z, y, x) with x fastest. The
+// sequential order works on a transposed copy with z fastest (position
+// q = (y sx + x) sz + z of the state's p = (z sy + y) sx + x) of 8-byte cells: the
+// marker and the distance its parcel gained this period. A carried void climbs one
+// level per move, so in this layout the 9 cells it reads next lie in the cache lines
+// it has just read (8 levels per line) instead of a plane (~120 KB) away, and the
+// distance rides in the line of the marker (docs/performance.md).
+struct Cell {
+  int32_t m;  // marker or code
+  float d;    // distance gained this period by the parcel here, m (0: not moved)
+};
+struct IntGrid {
+  int32_t* p;
+  int32_t& operator[](int64_t i) const { return p[i]; }
+};
+struct CellGrid {
+  Cell* p;
+  int32_t& operator[](int64_t i) const { return p[i].m; }
+};
+
 struct Problem {  // sizes shared by every replicate of a call
   int64_t sx, sy, sz, size, N, A, M, D, F, R, L;
   int thr;
+  int uniform_d50 = -1;  // 1 if the d50 table shared by the batch has one value, 0 if
+                         // not, -1 if each replicate has its own (is_uniform)
   int order;  // kOrderSequential or kOrderSweep
   double cs;
 };
 
+template <class T>
+bool is_uniform(const T* x, int64_t n) {
+  bool same = true;
+  for (int64_t i = 1; i < n; i++) same &= (x[i] == x[0]);
+  return same;
+}
+
 // ---- one replicate -----------------------------------------------------------------
-template <class Rp, class Rd>
+template <class Rp, class Rd, class G>
 struct Replicate {
+  // G: IntGrid (order "sweep", the state's layout) or CellGrid (order "sequential",
+  // z fastest); member functions are instantiated only for the order that uses them.
+  static constexpr bool kSeq = std::is_same_v<G, CellGrid>;
   const Problem& P;
-  int32_t* grid;
+  G grid;
   int32_t* lm;
   Rd* dist;
   int32_t* spos;
@@ -167,13 +206,12 @@ struct Replicate {
   Rp *tonnes, *bymat, *d50sum, *attrsum;
   int32_t *cells, *counters;
   Tab* tab;
-  const int32_t* grid0;  // the grid at the start of the period
-  Rd* dw;                // distance gained this period by the parcel at each position
 
-  int up[9], nb[18];
+  int64_t up[9], nb[18];
   double wd[9], lnd9[9];
-  Rd step[9];
-  int64_t plane3 = 0, moves = 0;
+  Rd step[9];    // metres, per parcel (sweep)
+  float stepf[9];  // metres, in the cells (sequential)
+  int64_t moves = 0;
   bool uniform_d50 = false;
   double sc_n = 0.0, sc_m = 0.0;
 
@@ -199,6 +237,14 @@ struct Replicate {
   // E_p[ln d] over the granular candidates of each 9-bit mask (m = 0), for the d/dn
   // score: ln d of the only candidate when there is one (its term is then 0).
   double ment[512];
+  // moves of the m = 0 carry by mask of granular candidates ([0, 512)) and by the
+  // candidate taken ([512, 521))
+  int64_t n_mask[521] = {};
+  // The d/dn score of the m = 0 carries: sum over moves of ment[mask] - lnd9[j].
+  void score_counts() {
+    for (unsigned k = 0; k < 512; k++) sc_n += (double)n_mask[k] * ment[k];
+    for (int r = 0; r < 9; r++) sc_n -= (double)n_mask[512 + r] * lnd9[r];
+  }
   void tabulate_masks() {
     for (unsigned mask = 0; mask < 512; mask++) {
       double tot = 0.0, en = 0.0;
@@ -213,36 +259,15 @@ struct Replicate {
     }
   }
 
-  // Distance gained this period, by position (dw): the parcel now at trail[i].v came
-  // from trail[i + 1].v, one step of kind j. Walked bottom-up, so each read sees the
-  // value from before this carry. Off the chain of dependent grid reads of the carry,
-  // and with the rows prefetched ahead, the misses overlap.
-  void gains() {
-    const int64_t n = ntr;
-    constexpr int64_t kAhead = 8;
-    for (int64_t i = 0; i < n; i++) {
-      if (i + kAhead < n) __builtin_prefetch(dw + (tr[i + kAhead] >> 4), 1, 3);
+  // The d/dm score of each move of the carry for m = 0 with several d50 (their d50
+  // is not on the path of the choice, so it is read after the carry, off its chain
+  // of dependent reads). The candidates are read back from the grid: the void visits
+  // one cell per level, so at move i (void at v, level k) the 8 candidates it did
+  // not take are unchanged at level k + 1, and the one it took (j) now lies at v.
+  void score_trail() {
+    for (int64_t i = 0; i < ntr; i++) {
       const int64_t v = (int64_t)(tr[i] >> 4);
       const int j = (int)(tr[i] & 15);
-      dw[v] = dw[v + up[j]] + step[j];
-    }
-    ntr = 0;
-  }
-
-  // gains() for m = 0 with several d50, plus the d/dm score of each move (the
-  // d50 of the candidates is not on the path of the choice, so it is read after
-  // the carry, off its chain of dependent reads). The candidates are read back
-  // from the grid: the void visits one cell per level, so at move i (void at v,
-  // level k) the 8 candidates it did not take are unchanged at level k + 1, and
-  // the one it took (j) now lies at v (it moved down).
-  void gains_m0() {
-    const int64_t n = ntr;
-    constexpr int64_t kAhead = 8;
-    for (int64_t i = 0; i < n; i++) {
-      if (i + kAhead < n) __builtin_prefetch(dw + (tr[i + kAhead] >> 4), 1, 3);
-      const int64_t v = (int64_t)(tr[i] >> 4);
-      const int j = (int)(tr[i] & 15);
-      dw[v] = dw[v + up[j]] + step[j];
       int32_t c[9];
       for (int r = 0; r < 9; r++) c[r] = r == j ? grid[v] : grid[v + up[r]];
       score_m0(c, j);
@@ -279,20 +304,6 @@ struct Replicate {
     return m == 0.0 ? carry_m0(rng, s) : carry_t(rng, s);
   }
 
-  // The void at v reads the 3x3 cells of the level above. Three levels up, the
-  // three rows around it are fetched now so that they have arrived when the void
-  // gets there (measured, cycles per move of the carry against the plain loop on
-  // the mine grid: none 1.6x, 3 rows 2 levels up 1.1-1.2x, 5 rows 2 levels up
-  // 1.3x, 3 rows 3 levels up 0.9-0.95x). A macro, not a function: GCC finds a
-  // function that only prefetches free of side effects and deletes the call.
-#define JAXCAVE_PREFETCH_ROWS(v)                     \
-  do {                                               \
-    const int32_t* a_ = grid + (v) + plane3;         \
-    __builtin_prefetch(a_ - P.sx);                   \
-    __builtin_prefetch(a_);                          \
-    __builtin_prefetch(a_ + P.sx);                   \
-  } while (0)
-
   // Inverse-CDF choice among the 9 weights w (total > u >= 0): the first candidate
   // whose running sum exceeds u; the last positive one when round-off put u on the
   // total. A branchy loop on purpose: the processor runs ahead along the predicted
@@ -320,13 +331,12 @@ struct Replicate {
     return kGap;
   }
 
-  // retire_code applied now to the void of slot s at v; true if it retired.
-  bool settle(int64_t s, int64_t v, const int32_t* mk) {
+  // retire_code applied now to the void of slot s at v.
+  void settle(int64_t s, int64_t v, const int32_t* mk) {
     const int32_t code = retire_code(mk);
-    if (code == 0) return false;
+    if (code == 0) return;
     grid[v] = code;
     sact[s] = false;
-    return true;
   }
 
   // The cell drawpoint d draws next: its first granular footprint cell, footprint
@@ -371,14 +381,34 @@ struct Replicate {
     return cnt >= P.thr;
   }
 
+  // The void at v reads one cell in each of the 9 columns around it a level up; a
+  // line (8 levels) further up, the same columns are fetched now, so that the lines
+  // have arrived when the void gets there (measured on the mine grid, moves per
+  // second of a plain loop in this layout: 1.3x those of no prefetch; 4 or 24
+  // levels ahead, or the centre column only, less). A macro, not a function: GCC
+  // finds a function that only prefetches free of side effects and deletes the call.
+#define JAXCAVE_PREFETCH_COLUMNS(v)                                         \
+  do {                                                                      \
+    for (int r_ = 0; r_ < 9; r_++) __builtin_prefetch(grid.p + (v) + up[r_] + 8); \
+  } while (0)
+
+  // The void at v takes candidate j (parcel x): the parcel moves down into v with
+  // the distance it had gained plus this step; returns the void's new position.
+  int64_t move(int64_t v, int j, int32_t x) {
+    const int64_t src = v + up[j];
+    grid.p[v] = Cell{x, grid.p[src].d + stepf[j]};
+    grid.p[src].m = kVoid;
+    return src;
+  }
+
   // Carry for m = 0: the plain loop's moves (weights d^-n over the granular
-  // candidates, the same inverse-CDF choice) plus appending (position, choice) to
-  // the trail; the distance and the score are booked after the carry (gains_m0).
+  // candidates, the same inverse-CDF choice); with several d50, (position, choice)
+  // is appended to the trail and the d/dm score booked after the carry.
   bool carry_m0(Rng& rng, int64_t s) {
     int64_t v = spos[s];
-    bool changed = false;
+    int64_t nmv = 0;
     for (;;) {
-      JAXCAVE_PREFETCH_ROWS(v);
+      JAXCAVE_PREFETCH_COLUMNS(v);
       int32_t mk[9];
       double w[9], tot = 0.0;
       for (int r = 0; r < 9; r++) {
@@ -388,39 +418,36 @@ struct Replicate {
         tot += w[r];
       }
       if (!(tot > 0.0)) {
-        if (settle(s, v, mk)) changed = true;  // air: the free surface subsides
+        settle(s, v, mk);  // air: the free surface subsides
         break;
       }
       if (P.thr > 1 && !enough_voids(v)) break;
       const double u = rng.uniform() * tot;
       const int j = choose(w, u);
-      {  // d/dn log p_j = E_p[ln d] - ln d_j; E_p[ln d] by the granular mask
+      {  // d/dn log p_j = E_p[ln d] - ln d_j: moves counted by mask and by j, and
+         // summed once after the period (score_counts), off the carry's chain
         unsigned mask = 0;
         for (int r = 0; r < 9; r++) mask |= (unsigned)(mk[r] >= 0) << r;
-        sc_n += ment[mask] - lnd9[j];
+        n_mask[mask]++;
+        n_mask[512 + j]++;
       }
-      tr[ntr++] = pack(v, j);
-      grid[v] = mk[j];
-      v += up[j];
-      grid[v] = kVoid;
-      changed = true;
+      if (!uniform_d50) tr[ntr++] = pack(v, j);
+      v = move(v, j, mk[j]);
+      nmv++;
     }
     spos[s] = (int32_t)v;
-    moves += ntr;
-    if (uniform_d50)
-      gains();
-    else
-      gains_m0();
-    return changed;
+    moves += nmv;
+    if (!uniform_d50) score_trail();
+    return nmv > 0 || !sact[s];
   }
 
   // Carry for m != 0: the d50 term (from the per-worker table) is on the path of
   // the choice, and the score is summed per move.
   bool carry_t(Rng& rng, int64_t s) {
     int64_t v = spos[s];
-    bool changed = false;
+    int64_t nmv = 0;
     for (;;) {
-      JAXCAVE_PREFETCH_ROWS(v);
+      JAXCAVE_PREFETCH_COLUMNS(v);
       int32_t mk[9];
       double w[9], lnd[9], tot = 0.0;
       int nc = 0;
@@ -438,7 +465,7 @@ struct Replicate {
         tot += w[r];
       }
       if (!(tot > 0.0)) {
-        if (settle(s, v, mk)) changed = true;  // air: the free surface subsides
+        settle(s, v, mk);  // air: the free surface subsides
         break;
       }
       if (P.thr > 1 && !enough_voids(v)) break;
@@ -453,16 +480,12 @@ struct Replicate {
         sc_n += en / tot - lnd9[j];
         sc_m += em / tot - lnd[j];
       }
-      tr[ntr++] = pack(v, j);
-      grid[v] = mk[j];
-      v += up[j];
-      grid[v] = kVoid;
-      changed = true;
+      v = move(v, j, mk[j]);
+      nmv++;
     }
     spos[s] = (int32_t)v;
-    moves += ntr;
-    gains();
-    return changed;
+    moves += nmv;
+    return nmv > 0 || !sact[s];
   }
 
   // ---- order "sweep": the JAX kernel's synchronous sweeps (docs/flow.md) ---------
@@ -521,7 +544,7 @@ struct Replicate {
     constexpr int64_t kAhead = 8;  // voids of a sweep are independent: overlap
     for (int64_t sl = 0; sl < V; sl++) {
       if (sl + kAhead < V && sact[sl + kAhead]) {
-        const int32_t* a = grid + spos[sl + kAhead] + up[4];
+        const int32_t* a = grid.p + spos[sl + kAhead] + up[4];
         __builtin_prefetch(a - P.sx);
         __builtin_prefetch(a);
         __builtin_prefetch(a + P.sx);
@@ -630,21 +653,21 @@ struct Replicate {
     const int64_t sx = P.sx, sy = P.sy, D = P.D, R = P.R;
     const int64_t M = P.M, A = P.A, N = P.N, V = D * R;
     const Rp cs3 = (Rp)(P.cs * P.cs * P.cs / 1000.0);
+    // offsets of a step in x, y and z in this grid's layout
+    const int64_t ox = kSeq ? P.sz : 1, oy = kSeq ? P.sz * sx : sx, oz = kSeq ? 1 : sx * sy;
     for (int dy = -1, r = 0; dy <= 1; dy++)
       for (int dx = -1; dx <= 1; dx++, r++) {
         const double d = std::sqrt(1.0 + dx * dx + dy * dy);  // cells: cs cancels
-        up[r] = (int)(sx * sy + dy * sx + dx);
-        nb[r] = (int)(dy * sx + dx);
+        up[r] = oz + dy * oy + dx * ox;
+        nb[r] = dy * oy + dx * ox;
         nb[9 + r] = up[r];
         wd[r] = std::exp(-n * std::log(d));
         lnd9[r] = std::log(d);
         step[r] = (Rd)(d * P.cs);
+        stepf[r] = (float)(d * P.cs);
       }
-    plane3 = 3 * sx * sy;
-    if (m == 0.0) {  // a single d50 makes every d/dm term 0: skip reading d50
-      uniform_d50 = true;
-      for (int64_t i = 1; i < N; i++) uniform_d50 &= (pd50[i] == pd50[0]);
-    }
+    if (m == 0.0)  // a single d50 makes every d/dm term 0: skip reading d50
+      uniform_d50 = P.uniform_d50 >= 0 ? P.uniform_d50 == 1 : is_uniform(pd50, N);
     if (m == 0.0) tabulate_masks();
     trail.resize((size_t)P.sz + 2);
     tr = trail.data();
@@ -654,10 +677,34 @@ struct Replicate {
     std::memset(cells, 0, sizeof(int32_t) * D);
     std::memset(d50sum, 0, sizeof(Rp) * D);
     std::memset(attrsum, 0, sizeof(Rp) * D * A);
-    if (P.order == kOrderSweep) {
+    if constexpr (!kSeq) {
       run_sweeps(rng);
-      return;
+    } else {
+      // positions in the state's layout <-> this grid's (z fastest)
+      const int64_t plane = sx * sy, size = P.size;
+      std::vector<int32_t> fp((size_t)(D * P.F));
+      for (int64_t k = 0; k < D * P.F; k++)
+        fp[k] = dpc[k] < 0 ? -1 : (int32_t)to_seq(dpc[k], plane, P.sz);
+      dpc = fp.data();
+      for (int64_t s = 0; s < V; s++)
+        if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_seq(spos[s], plane, P.sz);
+      run_sequential(rng, cs3);
+      for (int64_t s = 0; s < V; s++)
+        if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_state(spos[s], plane, P.sz);
     }
+  }
+
+  static int64_t to_seq(int64_t p, int64_t plane, int64_t sz) {
+    return (p % plane) * sz + p / plane;
+  }
+  static int64_t to_state(int64_t q, int64_t plane, int64_t sz) {
+    return (q % sz) * plane + q / sz;
+  }
+
+  // Order "sequential": rounds of draws, each new void carried to the top, waiting
+  // voids retried oldest first to a fixpoint, until nothing changes.
+  void run_sequential(Rng& rng, Rp cs3) {
+    const int64_t D = P.D, R = P.R, V = D * R;
 
     struct Pend {
       int64_t slot, birth;
@@ -682,11 +729,12 @@ struct Replicate {
         const int64_t s = d * R + emit[d] % R;
         if (sact[s] || !(owed[d] >= (Rp)0.5 * t)) continue;
         const int32_t lc = book_draw(d, mk, t);
-        // the drawn parcel leaves with its records: it moved this period if it is
-        // not where the period found it (parcels only move down)
-        if (grid0[cell] != mk) {
+        // the drawn parcel leaves with its records (it moved this period if it
+        // gained distance)
+        const float gained = grid.p[cell].d;
+        if (gained > 0.0f) {
           lm[mk] = period;
-          dist[mk] += dw[cell];
+          dist[mk] += (Rd)gained;
         }
         grid[cell] = kVoid;
         spos[s] = (int32_t)cell;
@@ -711,14 +759,9 @@ struct Replicate {
       rounds++;
       if (!progress) break;
     }
-    // every parcel not where the period found it moved: its records
-    for (int64_t p = 0; p < P.size; p++) {
-      const int32_t x = grid[p];
-      if (x >= 0 && x != grid0[p]) {
-        lm[x] = period;
-        dist[x] += dw[p];
-      }
-    }
+    // the records of the parcels that moved are booked as the grid is copied back
+    // (unstage)
+    if (m == 0.0) score_counts();
     score[0] = (Rp)((double)score[0] + sc_n);
     score[1] = (Rp)((double)score[1] + sc_m);
     counters[0] = (int32_t)std::min<int64_t>(rounds, INT32_MAX);
@@ -726,10 +769,10 @@ struct Replicate {
   }
 };
 
-// Scratch memory of a worker: the working copy of the grid, the distance gained by
-// position and the d50 table, in transparent huge pages where the system allows
-// (madvise). Every move reads a new plane of the grid, a random access over tens of
-// MB; huge pages spare most TLB misses there (XLA's buffers are not in huge pages,
+// Scratch memory of a worker: the working copy of the grid (the sequential order's
+// cells), the sweep's per-cell claims and the d50 table, in transparent huge pages
+// where the system allows (madvise): the moves read them at random over tens of
+// MB, and huge pages spare most TLB misses there (XLA's buffers are not in huge pages,
 // numpy's, which the plain C loop uses, are). Kept between calls in a pool, so a
 // batch reuses them.
 struct Scratch {
@@ -787,9 +830,65 @@ int n_threads(int64_t batch) {
   return (int)std::max<int64_t>(1, std::min<int64_t>(n, batch));
 }
 
+// The state's grid [sz][plane] (x fastest) transposed into cells [plane][sz] (z
+// fastest), nothing moved yet. By strips of 16 columns: the strip's levels (one cache
+// line each of the state's grid) stay in cache while its columns are written in turn,
+// each one sequential stream; the stores bypass the caches where the processor allows
+// (the carry reads the cells much later, at random).
+constexpr int64_t kStrip = 16;
+void stage_cells(const Problem& P, const int32_t* st, Cell* c) {
+  const int64_t plane = P.sx * P.sy, sz = P.sz;
+  for (int64_t p0 = 0; p0 < plane; p0 += kStrip) {
+    const int64_t p1 = std::min(p0 + kStrip, plane);
+    for (int64_t p = p0; p < p1; p++) {
+      Cell* col = c + p * sz;
+      for (int64_t z = 0; z < sz; z++) {
+#if defined(__SSE2__) && defined(__x86_64__)
+        const uint64_t bits = (uint64_t)(uint32_t)st[z * plane + p];  // d = 0.0f
+        _mm_stream_si64(reinterpret_cast<long long*>(col + z), (long long)bits);
+#else
+        col[z] = Cell{st[z * plane + p], 0.0f};
+#endif
+      }
+    }
+  }
+#if defined(__SSE2__) && defined(__x86_64__)
+  _mm_sfence();  // the streamed stores are visible before the carry reads them
+#endif
+}
+
+// The cells back into the state's grid, and the records of every parcel that moved
+// this period (it gained distance): last-moved period and distance travelled. Markers
+// number the parcels z fastest too, so down a column the records are written in
+// order. (Writing back only the columns that changed would not pay: after one cell
+// per drawpoint a third of the mine grid's columns had changed, after 187 all but 2 %.)
+template <class Rd>
+void unstage_cells(const Problem& P, const Cell* c, int32_t* st, int32_t* lm, Rd* dist,
+                   int32_t period) {
+  const int64_t plane = P.sx * P.sy, sz = P.sz;
+  for (int64_t p0 = 0; p0 < plane; p0 += kStrip) {
+    const int64_t p1 = std::min(p0 + kStrip, plane);
+    for (int64_t z = 0; z < sz; z++)
+      for (int64_t p = p0; p < p1; p++) st[z * plane + p] = c[p * sz + z].m;
+    for (int64_t q = p0 * sz; q < p1 * sz; q++) {
+      const Cell x = c[q];
+      if (x.m >= 0 && x.d > 0.0f) {
+        lm[x.m] = period;
+        dist[x.m] += (Rd)x.d;
+      }
+    }
+  }
+}
+
 template <class Rp, class Rd>
-ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>& out,
+ffi::Error run_batch(const Problem& P0, std::vector<View>& in, std::vector<View>& out,
                      int64_t B) {
+  Problem P = P0;
+  // one d50 table for the whole batch: whether it has one value is asked once
+  bool any_m0 = false;
+  for (int64_t r = 0; r < B; r++) any_m0 |= in[A_NM].at<Rp>(r)[1] == 0;
+  if (in[A_PD50].count == 1 && any_m0)
+    P.uniform_d50 = is_uniform(in[A_PD50].at<Rp>(0), P.N) ? 1 : 0;
   // Outputs alias the modified inputs when XLA could donate them; otherwise copy.
   for (int i = 0; i < kMut; i++)
     if (out[i].p != in[i].p)
@@ -821,57 +920,65 @@ ffi::Error run_batch(const Problem& P, std::vector<View>& in, std::vector<View>&
         tab = static_cast<Tab*>(wk.tab.p);
         std::memset(tab, 0xFF, sizeof(Tab) * (size_t)P.N);  // all NaN: not filled
       }
-      // working copies in huge pages of what the moves touch at random: the grid
-      // and the distance by position (the state's grid stays the start grid)
       int32_t* const st_grid = out[A_GRID].at<int32_t>(r);
-      int32_t* const grid = stage(wk.grid, st_grid, (size_t)P.size);
-      Rd* const dw = wk.dw.reserve(sizeof(Rd) * (size_t)P.size)
-                         ? static_cast<Rd*>(wk.dw.p)
-                         : nullptr;
-      if (!grid || !dw) {
-        oom = true;
-        return;
+      int32_t* const lm = out[A_LM].at<int32_t>(r);
+      Rd* const dist = out[A_DIST].at<Rd>(r);
+      auto go = [&](auto g) {
+        Replicate<Rp, Rd, decltype(g)> rep{P,
+                                           g,
+                                           lm,
+                                           dist,
+                                           out[A_SPOS].at<int32_t>(r),
+                                           out[A_SBIRTH].at<int32_t>(r),
+                                           out[A_SACT].at<bool>(r),
+                                           out[A_EMIT].at<int32_t>(r),
+                                           out[A_OWED].at<Rp>(r),
+                                           out[A_REF].at<Rp>(r),
+                                           out[A_LMK].at<int32_t>(r),
+                                           out[A_LDP].at<int32_t>(r),
+                                           out[A_LPER].at<int32_t>(r),
+                                           out[A_LCOUNT].at<int32_t>(r),
+                                           out[A_SCORE].at<Rp>(r),
+                                           in[A_PMAT].at<int32_t>(r),
+                                           in[A_PDENS].at<Rp>(r),
+                                           in[A_PD50].at<Rp>(r),
+                                           in[A_PATTR].at<Rp>(r),
+                                           in[A_DPC].at<int32_t>(r),
+                                           *in[A_PERIOD].at<int32_t>(r),
+                                           ((uint64_t)sd[0] << 32) | (uint64_t)sd[1],
+                                           (double)nm[0],
+                                           (double)nm[1],
+                                           out[O_TONNES].at<Rp>(r),
+                                           out[O_BYMAT].at<Rp>(r),
+                                           out[O_D50].at<Rp>(r),
+                                           out[O_ATTR].at<Rp>(r),
+                                           out[O_CELLS].at<int32_t>(r),
+                                           out[O_COUNTERS].at<int32_t>(r),
+                                           tab};
+        if constexpr (!decltype(rep)::kSeq)  // the scratch holds the per-cell claims
+          rep.claim = static_cast<int32_t*>(wk.dw.p);
+        rep.run();
+      };
+      // working copies in huge pages of what the moves touch at random
+      if (P.order == kOrderSweep) {  // the grid and the per-cell claims
+        int32_t* const grid = stage(wk.grid, st_grid, (size_t)P.size);
+        if (!grid || !wk.dw.reserve(sizeof(int32_t) * (size_t)P.size)) {
+          oom = true;
+          return;
+        }
+        std::memset(wk.dw.p, 0x7F, sizeof(int32_t) * (size_t)P.size);
+        go(IntGrid{grid});
+        std::memcpy(st_grid, grid, sizeof(int32_t) * (size_t)P.size);
+      } else {  // the grid transposed, z fastest, with the distance gained per cell
+        if (!wk.grid.reserve(sizeof(Cell) * (size_t)P.size)) {
+          oom = true;
+          return;
+        }
+        Cell* const cells = static_cast<Cell*>(wk.grid.p);
+        stage_cells(P, st_grid, cells);
+        go(CellGrid{cells});
+        unstage_cells(P, cells, st_grid, lm, dist, *in[A_PERIOD].at<int32_t>(r));
       }
-      if (P.order == kOrderSweep)  // the scratch holds the per-cell claims
-        std::memset(dw, 0x7F, sizeof(int32_t) * (size_t)P.size);
-      else
-        std::memset(dw, 0, sizeof(Rd) * (size_t)P.size);  // nothing moved yet
-      Replicate<Rp, Rd> rep{P,
-                            grid,
-                            out[A_LM].at<int32_t>(r),
-                            out[A_DIST].at<Rd>(r),
-                            out[A_SPOS].at<int32_t>(r),
-                            out[A_SBIRTH].at<int32_t>(r),
-                            out[A_SACT].at<bool>(r),
-                            out[A_EMIT].at<int32_t>(r),
-                            out[A_OWED].at<Rp>(r),
-                            out[A_REF].at<Rp>(r),
-                            out[A_LMK].at<int32_t>(r),
-                            out[A_LDP].at<int32_t>(r),
-                            out[A_LPER].at<int32_t>(r),
-                            out[A_LCOUNT].at<int32_t>(r),
-                            out[A_SCORE].at<Rp>(r),
-                            in[A_PMAT].at<int32_t>(r),
-                            in[A_PDENS].at<Rp>(r),
-                            in[A_PD50].at<Rp>(r),
-                            in[A_PATTR].at<Rp>(r),
-                            in[A_DPC].at<int32_t>(r),
-                            *in[A_PERIOD].at<int32_t>(r),
-                            ((uint64_t)sd[0] << 32) | (uint64_t)sd[1],
-                            (double)nm[0],
-                            (double)nm[1],
-                            out[O_TONNES].at<Rp>(r),
-                            out[O_BYMAT].at<Rp>(r),
-                            out[O_D50].at<Rp>(r),
-                            out[O_ATTR].at<Rp>(r),
-                            out[O_CELLS].at<int32_t>(r),
-                            out[O_COUNTERS].at<int32_t>(r),
-                            tab,
-                            st_grid,
-                            dw};
-      rep.claim = reinterpret_cast<int32_t*>(dw);
-      rep.run();
-      std::memcpy(st_grid, grid, sizeof(int32_t) * (size_t)P.size);
     }
   };
   if (nt == 1) {
