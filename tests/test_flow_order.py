@@ -153,8 +153,8 @@ def test_scenario_key_flow_order(tmp_path):
 def sequential(request, monkeypatch):
     """``flow.FlowParams`` defaults to the sequential order (the tests of
     test_flow_rule / test_flow_simulate build their parameters through it), on each
-    backend (the native kernel's sequential order works in its own grid layout, so
-    it gets the exact tests too)."""
+    backend (the native kernel's sequential order has its own code path, so it gets
+    the exact tests too; test_flow_native runs them on its default, sweep)."""
     seq = functools.partial(FlowParams, order="sequential")
     monkeypatch.setattr(flow, "FlowParams", seq)
     assert flow.FlowParams(4.0).order == "sequential"

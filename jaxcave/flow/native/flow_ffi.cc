@@ -21,15 +21,14 @@
 //   first, after every round of draws until nothing changes.
 //
 // Why this layout (docs/performance.md): a move is bound by memory latency. In the
-// state's grid the level above is a plane (~120 KB) away, so every move of a carried
-// void reads new lines. The sequential order therefore works on a transposed copy,
-// z fastest, of 8-byte cells (marker, distance gained this period): a void's next
-// reads lie in the lines of its last ones, a line ahead is prefetched in the 9
-// columns around it, and the distance moves with the marker in the same line. The
-// records of the parcels that moved (last-moved period, distance) are booked as the
-// copy is written back. The sweep order books distance and last-moved period per
-// parcel at each move, the misses overlapped by prefetching a few voids ahead (the
-// voids of a sweep are independent).
+// state's grid the level above is a plane (~120 KB) away, so every move of a climbing
+// void reads new lines. Both orders therefore work on a transposed copy, z fastest,
+// of 8-byte cells (marker, distance gained this period): a void's next reads lie in
+// the lines of its last ones, the distance moves with the marker in the same line,
+// and the records of the parcels that moved (last-moved period, distance) are booked
+// as the copy is written back. The sequential carry prefetches a line up in the 9
+// columns around the void; a sweep prefetches the cells of the voids a few slots
+// ahead (the voids of a sweep are independent).
 // d50 enters through a per-worker table of (ln d50, d50^-m) filled at first touch.
 //
 // Batches (vmap): every argument has either no leading axis or one leading axis of
@@ -57,7 +56,6 @@
 #include <sys/mman.h>
 #include <string>
 #include <thread>
-#include <type_traits>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -140,21 +138,17 @@ struct Tab {  // per parcel, filled at first touch: ln d50 and d50^-m (NaN = not
   float lnd, w;
 };
 
-// ---- grids -------------------------------------------------------------------------
-// The sweep order works on a copy of the state's grid, (z, y, x) with x fastest. The
-// sequential order works on a transposed copy with z fastest (position
-// q = (y sx + x) sz + z of the state's p = (z sy + y) sx + x) of 8-byte cells: the
-// marker and the distance its parcel gained this period. A carried void climbs one
-// level per move, so in this layout the 9 cells it reads next lie in the cache lines
-// it has just read (8 levels per line) instead of a plane (~120 KB) away, and the
-// distance rides in the line of the marker (docs/performance.md).
+// ---- the working grid ---------------------------------------------------------------
+// Both orders work on a transposed copy of the state's grid ((z, y, x), x fastest),
+// with z fastest (position q = (y sx + x) sz + z of the state's p = (z sy + y) sx + x),
+// of 8-byte cells: the marker and the distance its parcel gained this period. A void
+// climbs one level per move, so in this layout the 9 cells it reads next lie in the
+// cache lines it has just read (8 levels per line) instead of a plane (~120 KB) away;
+// in a sweep the voids of one drawpoint, a level or two apart, share lines too; and
+// the distance rides in the line of the marker (docs/performance.md).
 struct Cell {
   int32_t m;  // marker or code
   float d;    // distance gained this period by the parcel here, m (0: not moved)
-};
-struct IntGrid {
-  int32_t* p;
-  int32_t& operator[](int64_t i) const { return p[i]; }
 };
 struct CellGrid {
   Cell* p;
@@ -178,13 +172,10 @@ bool is_uniform(const T* x, int64_t n) {
 }
 
 // ---- one replicate -----------------------------------------------------------------
-template <class Rp, class Rd, class G>
+template <class Rp, class Rd>
 struct Replicate {
-  // G: IntGrid (order "sweep", the state's layout) or CellGrid (order "sequential",
-  // z fastest); member functions are instantiated only for the order that uses them.
-  static constexpr bool kSeq = std::is_same_v<G, CellGrid>;
   const Problem& P;
-  G grid;
+  CellGrid grid;
   int32_t* lm;
   Rd* dist;
   int32_t* spos;
@@ -209,8 +200,7 @@ struct Replicate {
 
   int64_t up[9], nb[18];
   double wd[9], lnd9[9];
-  Rd step[9];    // metres, per parcel (sweep)
-  float stepf[9];  // metres, in the cells (sequential)
+  float stepf[9];  // metres, added to a moving parcel's cell
   int64_t moves = 0;
   bool uniform_d50 = false;
   double sc_n = 0.0, sc_m = 0.0;
@@ -371,6 +361,17 @@ struct Replicate {
     return lc;
   }
 
+  // The drawn parcel mk leaves cell x with its records (it moved this period if it
+  // gained distance); a void takes its place.
+  void leave(int64_t x, int32_t mk) {
+    const float gained = grid.p[x].d;
+    if (gained > 0.0f) {
+      lm[mk] = period;
+      dist[mk] += (Rd)gained;
+    }
+    grid[x] = kVoid;
+  }
+
   // The threshold (Eqs. 2-3): voids and gaps in the 3x3x2 neighbourhood of v.
   bool enough_voids(int64_t v) const {
     int cnt = 0;
@@ -497,9 +498,9 @@ struct Replicate {
   // claim on a cell beats any void's, and of two voids choosing the same cell the
   // older (smaller extraction index) gets it; the other waits. Sweeps run in chunks
   // of 16 until a chunk changes nothing, as in _kernel.run_period. The law is the
-  // JAX kernel's; the random stream is this kernel's. Distance and last-moved
-  // period are booked per parcel at each move (claim, the per-cell claims, uses
-  // the worker's distance scratch).
+  // JAX kernel's; the random stream is this kernel's. The distance gained moves
+  // with the parcel's cell, as in the sequential order; the per-cell claims are a
+  // worker's scratch.
   struct Choice {
     int64_t slot, tgt;
     int32_t mt, enc, j;
@@ -544,10 +545,8 @@ struct Replicate {
     constexpr int64_t kAhead = 8;  // voids of a sweep are independent: overlap
     for (int64_t sl = 0; sl < V; sl++) {
       if (sl + kAhead < V && sact[sl + kAhead]) {
-        const int32_t* a = grid.p + spos[sl + kAhead] + up[4];
-        __builtin_prefetch(a - P.sx);
-        __builtin_prefetch(a);
-        __builtin_prefetch(a + P.sx);
+        const Cell* a = grid.p + spos[sl + kAhead];
+        for (int r = 0; r < 9; r++) __builtin_prefetch(a + up[r]);
       }
       if (!sact[sl]) continue;
       const int64_t v = spos[sl];
@@ -602,19 +601,11 @@ struct Replicate {
     for (const Draw& dr : draws) claim[dr.cell] = kFree;
     for (const Choice& c : choice) claim[c.tgt] = kFree;
     // --- writes (disjoint: targets and draw cells are granular, voids are not) ---
-    const size_t nch = choice.size();
-    for (size_t i = 0; i < nch; i++) {
-      if (i + kAhead < nch) {  // the parcel records are far apart: overlap the misses
-        const Choice& f = choice[i + kAhead];
-        __builtin_prefetch(lm + f.mt, 1);
-        __builtin_prefetch(dist + f.mt, 1);
-      }
-      const Choice& c = choice[i];
+    // (the parcel at a target moves down into the void's cell with its distance)
+    for (const Choice& c : choice) {
       if (!c.win) continue;
-      grid[spos[c.slot]] = c.mt;
+      grid.p[spos[c.slot]] = Cell{c.mt, grid.p[c.tgt].d + stepf[c.j]};
       grid[c.tgt] = kVoid;
-      lm[c.mt] = period;
-      dist[c.mt] += step[c.j];
       spos[c.slot] = (int32_t)c.tgt;
       moves++;
       progress = true;
@@ -627,7 +618,7 @@ struct Replicate {
     for (const Draw& dr : draws) {
       const int64_t d = dr.slot >> 32, sl = dr.slot & 0xFFFFFFFF;
       const int32_t lc = book_draw(d, dr.mk, dr.t);
-      grid[dr.cell] = kVoid;
+      leave(dr.cell, dr.mk);
       spos[sl] = (int32_t)dr.cell;
       sbirth[sl] = lc;
       sact[sl] = true;
@@ -653,8 +644,8 @@ struct Replicate {
     const int64_t sx = P.sx, sy = P.sy, D = P.D, R = P.R;
     const int64_t M = P.M, A = P.A, N = P.N, V = D * R;
     const Rp cs3 = (Rp)(P.cs * P.cs * P.cs / 1000.0);
-    // offsets of a step in x, y and z in this grid's layout
-    const int64_t ox = kSeq ? P.sz : 1, oy = kSeq ? P.sz * sx : sx, oz = kSeq ? 1 : sx * sy;
+    // offsets of a step in x, y and z in the working grid (z fastest)
+    const int64_t ox = P.sz, oy = P.sz * sx, oz = 1;
     for (int dy = -1, r = 0; dy <= 1; dy++)
       for (int dx = -1; dx <= 1; dx++, r++) {
         const double d = std::sqrt(1.0 + dx * dx + dy * dy);  // cells: cs cancels
@@ -663,7 +654,6 @@ struct Replicate {
         nb[9 + r] = up[r];
         wd[r] = std::exp(-n * std::log(d));
         lnd9[r] = std::log(d);
-        step[r] = (Rd)(d * P.cs);
         stepf[r] = (float)(d * P.cs);
       }
     if (m == 0.0)  // a single d50 makes every d/dm term 0: skip reading d50
@@ -677,21 +667,20 @@ struct Replicate {
     std::memset(cells, 0, sizeof(int32_t) * D);
     std::memset(d50sum, 0, sizeof(Rp) * D);
     std::memset(attrsum, 0, sizeof(Rp) * D * A);
-    if constexpr (!kSeq) {
+    // positions in the state's layout <-> the working grid's (z fastest)
+    const int64_t plane = sx * sy, size = P.size;
+    std::vector<int32_t> fp((size_t)(D * P.F));
+    for (int64_t k = 0; k < D * P.F; k++)
+      fp[k] = dpc[k] < 0 ? -1 : (int32_t)to_seq(dpc[k], plane, P.sz);
+    dpc = fp.data();
+    for (int64_t s = 0; s < V; s++)
+      if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_seq(spos[s], plane, P.sz);
+    if (P.order == kOrderSweep)
       run_sweeps(rng);
-    } else {
-      // positions in the state's layout <-> this grid's (z fastest)
-      const int64_t plane = sx * sy, size = P.size;
-      std::vector<int32_t> fp((size_t)(D * P.F));
-      for (int64_t k = 0; k < D * P.F; k++)
-        fp[k] = dpc[k] < 0 ? -1 : (int32_t)to_seq(dpc[k], plane, P.sz);
-      dpc = fp.data();
-      for (int64_t s = 0; s < V; s++)
-        if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_seq(spos[s], plane, P.sz);
+    else
       run_sequential(rng, cs3);
-      for (int64_t s = 0; s < V; s++)
-        if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_state(spos[s], plane, P.sz);
-    }
+    for (int64_t s = 0; s < V; s++)
+      if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_state(spos[s], plane, P.sz);
   }
 
   static int64_t to_seq(int64_t p, int64_t plane, int64_t sz) {
@@ -729,14 +718,7 @@ struct Replicate {
         const int64_t s = d * R + emit[d] % R;
         if (sact[s] || !(owed[d] >= (Rp)0.5 * t)) continue;
         const int32_t lc = book_draw(d, mk, t);
-        // the drawn parcel leaves with its records (it moved this period if it
-        // gained distance)
-        const float gained = grid.p[cell].d;
-        if (gained > 0.0f) {
-          lm[mk] = period;
-          dist[mk] += (Rd)gained;
-        }
-        grid[cell] = kVoid;
+        leave(cell, mk);
         spos[s] = (int32_t)cell;
         sbirth[s] = lc;
         sact[s] = true;
@@ -808,16 +790,9 @@ struct Scratch {
   }
 };
 struct Worker {
-  Scratch grid, dw, tab;
+  Scratch grid, claims, tab;
 };
 
-// `n` items of `src` in `buf` (huge pages); nullptr if out of memory.
-template <class T>
-T* stage(Scratch& buf, const T* src, size_t n) {
-  if (!buf.reserve(sizeof(T) * n)) return nullptr;
-  std::memcpy(buf.p, src, sizeof(T) * n);
-  return static_cast<T*>(buf.p);
-}
 std::mutex g_pool_mu;
 std::vector<Worker> g_pool;
 
@@ -923,62 +898,52 @@ ffi::Error run_batch(const Problem& P0, std::vector<View>& in, std::vector<View>
       int32_t* const st_grid = out[A_GRID].at<int32_t>(r);
       int32_t* const lm = out[A_LM].at<int32_t>(r);
       Rd* const dist = out[A_DIST].at<Rd>(r);
-      auto go = [&](auto g) {
-        Replicate<Rp, Rd, decltype(g)> rep{P,
-                                           g,
-                                           lm,
-                                           dist,
-                                           out[A_SPOS].at<int32_t>(r),
-                                           out[A_SBIRTH].at<int32_t>(r),
-                                           out[A_SACT].at<bool>(r),
-                                           out[A_EMIT].at<int32_t>(r),
-                                           out[A_OWED].at<Rp>(r),
-                                           out[A_REF].at<Rp>(r),
-                                           out[A_LMK].at<int32_t>(r),
-                                           out[A_LDP].at<int32_t>(r),
-                                           out[A_LPER].at<int32_t>(r),
-                                           out[A_LCOUNT].at<int32_t>(r),
-                                           out[A_SCORE].at<Rp>(r),
-                                           in[A_PMAT].at<int32_t>(r),
-                                           in[A_PDENS].at<Rp>(r),
-                                           in[A_PD50].at<Rp>(r),
-                                           in[A_PATTR].at<Rp>(r),
-                                           in[A_DPC].at<int32_t>(r),
-                                           *in[A_PERIOD].at<int32_t>(r),
-                                           ((uint64_t)sd[0] << 32) | (uint64_t)sd[1],
-                                           (double)nm[0],
-                                           (double)nm[1],
-                                           out[O_TONNES].at<Rp>(r),
-                                           out[O_BYMAT].at<Rp>(r),
-                                           out[O_D50].at<Rp>(r),
-                                           out[O_ATTR].at<Rp>(r),
-                                           out[O_CELLS].at<int32_t>(r),
-                                           out[O_COUNTERS].at<int32_t>(r),
-                                           tab};
-        if constexpr (!decltype(rep)::kSeq)  // the scratch holds the per-cell claims
-          rep.claim = static_cast<int32_t*>(wk.dw.p);
-        rep.run();
-      };
-      // working copies in huge pages of what the moves touch at random
-      if (P.order == kOrderSweep) {  // the grid and the per-cell claims
-        int32_t* const grid = stage(wk.grid, st_grid, (size_t)P.size);
-        if (!grid || !wk.dw.reserve(sizeof(int32_t) * (size_t)P.size)) {
-          oom = true;
-          return;
-        }
-        std::memset(wk.dw.p, 0x7F, sizeof(int32_t) * (size_t)P.size);
-        go(IntGrid{grid});
-        std::memcpy(st_grid, grid, sizeof(int32_t) * (size_t)P.size);
-      } else {  // the grid transposed, z fastest, with the distance gained per cell
-        if (!wk.grid.reserve(sizeof(Cell) * (size_t)P.size)) {
-          oom = true;
-          return;
-        }
-        Cell* const cells = static_cast<Cell*>(wk.grid.p);
-        stage_cells(P, st_grid, cells);
-        go(CellGrid{cells});
-        unstage_cells(P, cells, st_grid, lm, dist, *in[A_PERIOD].at<int32_t>(r));
+      // the working grid in huge pages (what the moves touch at random), and for the
+      // sweep order the per-cell claims
+      if (!wk.grid.reserve(sizeof(Cell) * (size_t)P.size) ||
+          (P.order == kOrderSweep && !wk.claims.reserve(sizeof(int32_t) * (size_t)P.size))) {
+        oom = true;
+        return;
       }
+      Cell* const cells = static_cast<Cell*>(wk.grid.p);
+      Replicate<Rp, Rd> rep{P,
+                            CellGrid{cells},
+                            lm,
+                            dist,
+                            out[A_SPOS].at<int32_t>(r),
+                            out[A_SBIRTH].at<int32_t>(r),
+                            out[A_SACT].at<bool>(r),
+                            out[A_EMIT].at<int32_t>(r),
+                            out[A_OWED].at<Rp>(r),
+                            out[A_REF].at<Rp>(r),
+                            out[A_LMK].at<int32_t>(r),
+                            out[A_LDP].at<int32_t>(r),
+                            out[A_LPER].at<int32_t>(r),
+                            out[A_LCOUNT].at<int32_t>(r),
+                            out[A_SCORE].at<Rp>(r),
+                            in[A_PMAT].at<int32_t>(r),
+                            in[A_PDENS].at<Rp>(r),
+                            in[A_PD50].at<Rp>(r),
+                            in[A_PATTR].at<Rp>(r),
+                            in[A_DPC].at<int32_t>(r),
+                            *in[A_PERIOD].at<int32_t>(r),
+                            ((uint64_t)sd[0] << 32) | (uint64_t)sd[1],
+                            (double)nm[0],
+                            (double)nm[1],
+                            out[O_TONNES].at<Rp>(r),
+                            out[O_BYMAT].at<Rp>(r),
+                            out[O_D50].at<Rp>(r),
+                            out[O_ATTR].at<Rp>(r),
+                            out[O_CELLS].at<int32_t>(r),
+                            out[O_COUNTERS].at<int32_t>(r),
+                            tab};
+      if (P.order == kOrderSweep) {
+        rep.claim = static_cast<int32_t*>(wk.claims.p);
+        std::memset(rep.claim, 0x7F, sizeof(int32_t) * (size_t)P.size);
+      }
+      stage_cells(P, st_grid, cells);
+      rep.run();
+      unstage_cells(P, cells, st_grid, lm, dist, *in[A_PERIOD].at<int32_t>(r));
     }
   };
   if (nt == 1) {
