@@ -3,6 +3,7 @@ round trips (one state, a batch), resuming, and what is refused (a user's file, 
 link, damaged or foreign files, a `like` of another shape or problem)."""
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -81,8 +82,11 @@ def test_resumed_run_equals_the_uninterrupted_run(run, tmp_path):
 def test_batch_round_trip_and_resume(run, tmp_path):
     bm, dps, sched, *_, L = run
     keys = jax.random.split(jax.random.key(1), 3)
-    full, _ = flow.simulate_ensemble(bm, dps, sched, P, keys=keys)
-    half, _ = flow.simulate_ensemble(bm, dps, sched[:2], P, keys=keys)
+    # the native kernel when built (the JAX ensemble's compile was 20 s of this test;
+    # the checkpoint is the same pytree either way)
+    ens = functools.partial(flow.simulate_ensemble, backend="auto")
+    full, _ = ens(bm, dps, sched, P, keys=keys)
+    half, _ = ens(bm, dps, sched[:2], P, keys=keys)
     # the parcel tables every replicate shares are kept as one copy
     assert np.ndim(half.parcel_density) == 1 and np.ndim(half.grid) == 2
     path = tmp_path / "batch.jxc"
@@ -92,7 +96,7 @@ def test_batch_round_trip_and_resume(run, tmp_path):
     )
     got = flow.load_checkpoint(path, like)
     _assert_same(got, half)
-    end, _ = flow.simulate_ensemble(bm, dps, sched[2:], P, keys=keys, states=got)
+    end, _ = ens(bm, dps, sched[2:], P, keys=keys, states=got)
     for r in range(3):
         np.testing.assert_array_equal(np.asarray(end.grid[r]), np.asarray(full.grid[r]))
     # a batch is not loaded into one state, nor into a batch of another size
