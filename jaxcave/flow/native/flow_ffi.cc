@@ -601,12 +601,9 @@ struct Replicate {
     for (const Draw& dr : draws) claim[dr.cell] = kFree;
     for (const Choice& c : choice) claim[c.tgt] = kFree;
     // --- writes (disjoint: targets and draw cells are granular, voids are not) ---
-    // (the parcel at a target moves down into the void's cell with its distance)
     for (const Choice& c : choice) {
       if (!c.win) continue;
-      grid.p[spos[c.slot]] = Cell{c.mt, grid.p[c.tgt].d + stepf[c.j]};
-      grid[c.tgt] = kVoid;
-      spos[c.slot] = (int32_t)c.tgt;
+      spos[c.slot] = (int32_t)move(spos[c.slot], c.j, c.mt);  // = c.tgt
       moves++;
       progress = true;
     }
@@ -671,10 +668,10 @@ struct Replicate {
     const int64_t plane = sx * sy, size = P.size;
     std::vector<int32_t> fp((size_t)(D * P.F));
     for (int64_t k = 0; k < D * P.F; k++)
-      fp[k] = dpc[k] < 0 ? -1 : (int32_t)to_seq(dpc[k], plane, P.sz);
+      fp[k] = dpc[k] < 0 ? -1 : (int32_t)to_work(dpc[k], plane, P.sz);
     dpc = fp.data();
     for (int64_t s = 0; s < V; s++)
-      if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_seq(spos[s], plane, P.sz);
+      if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_work(spos[s], plane, P.sz);
     if (P.order == kOrderSweep)
       run_sweeps(rng);
     else
@@ -683,7 +680,7 @@ struct Replicate {
       if (spos[s] >= 0 && spos[s] < size) spos[s] = (int32_t)to_state(spos[s], plane, P.sz);
   }
 
-  static int64_t to_seq(int64_t p, int64_t plane, int64_t sz) {
+  static int64_t to_work(int64_t p, int64_t plane, int64_t sz) {
     return (p % plane) * sz + p / plane;
   }
   static int64_t to_state(int64_t q, int64_t plane, int64_t sz) {
@@ -751,8 +748,8 @@ struct Replicate {
   }
 };
 
-// Scratch memory of a worker: the working copy of the grid (the sequential order's
-// cells), the sweep's per-cell claims and the d50 table, in transparent huge pages
+// Scratch memory of a worker: the working copy of the grid (its cells), the sweep's
+// per-cell claims and the d50 table, in transparent huge pages
 // where the system allows (madvise): the moves read them at random over tens of
 // MB, and huge pages spare most TLB misses there (XLA's buffers are not in huge pages,
 // numpy's, which the plain C loop uses, are). Kept between calls in a pool, so a
