@@ -396,9 +396,14 @@ def main():
             n = g.n_drawpoints * cpd
             c = run_c(lib, st0, cpd)
             show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
-            # the C loop's law first (sequential order), then the default order
-            # (sweep) of both backends
-            cases = [("native", "sequential", True), ("native", "sweep", True)]
+            # the C loop's law first (sequential order; also without the score,
+            # which the C loop does not keep: FlowParams.score=False), then the
+            # default order (sweep) of both backends
+            cases = [
+                ("native", "sequential", True),
+                ("native", "sequential", False),
+                ("native", "sweep", True),
+            ]
             cases = cases * native
             # the pure-JAX kernels: the sequential order (the C loop's law, each
             # void's carry computed at once), also without the score (which the

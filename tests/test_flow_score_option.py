@@ -6,7 +6,9 @@ it draws no random number and writes nothing the rule reads. So with
 same, bit for bit, as with ``score=True`` under the same key, and only the score
 is left as it was. Checked for both processing orders on both backends, with the
 JAX sequential kernel's two paths (m = 0 with threshold 1; m > 0 with threshold
-2). ``expected_grad`` refuses parameters without the score.
+2) and the native sequential kernel's three (m > 0; m = 0, which without the score
+reads only each move's proposed cell, with one d50 and with several, thresholds 1
+and 2). ``expected_grad`` refuses parameters without the score.
 """
 
 import equinox as eqx
@@ -24,17 +26,20 @@ needs_native = pytest.mark.skipif(
 )
 
 CASES = [
-    ("sequential", "jax", 0.0, 1),
-    ("sequential", "jax", 1.0, 2),
-    ("sweep", "jax", 1.0, 2),
-    pytest.param("sequential", "native", 1.0, 2, marks=needs_native),
-    pytest.param("sweep", "native", 1.0, 2, marks=needs_native),
+    ("sequential", "jax", 0.0, 1, False),
+    ("sequential", "jax", 1.0, 2, False),
+    ("sweep", "jax", 1.0, 2, False),
+    pytest.param("sequential", "native", 1.0, 2, False, marks=needs_native),
+    pytest.param("sequential", "native", 0.0, 1, False, marks=needs_native),
+    pytest.param("sequential", "native", 0.0, 2, False, marks=needs_native),
+    pytest.param("sequential", "native", 0.0, 1, True, marks=needs_native),
+    pytest.param("sweep", "native", 1.0, 2, False, marks=needs_native),
 ]
 
 
-@pytest.mark.parametrize(("order", "backend", "m", "threshold"), CASES)
-def test_score_false_is_the_same_trajectory(order, backend, m, threshold):
-    bm, dps, sched = sim._random_model(2)
+@pytest.mark.parametrize(("order", "backend", "m", "threshold", "one_d50"), CASES)
+def test_score_false_is_the_same_trajectory(order, backend, m, threshold, one_d50):
+    bm, dps, sched = sim._random_model(2, one_d50=one_d50)
     kw = dict(key=jax.random.key(4), progress=False, backend=backend)
     on = FlowParams(3.0, m, threshold, order=order)
     off = FlowParams(3.0, m, threshold, order=order, score=False)
@@ -42,8 +47,9 @@ def test_score_false_is_the_same_trajectory(order, backend, m, threshold):
     b_st, b_h = flow.simulate(bm, dps, sched, off, **kw)
     assert int(np.asarray(a_h.moves).sum()) > 0
     # the score was accumulated with it on (d/dn is nonzero whenever a move had
-    # a choice), and left at the initial 0 with it off
+    # a choice; d/dm only with several d50), and left at the initial 0 with it off
     assert np.asarray(a_st.score)[0] != 0
+    assert (np.asarray(a_st.score)[1] == 0) == (one_d50 and m == 0.0)
     np.testing.assert_array_equal(np.asarray(b_st.score), 0.0)
     same = lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y))  # noqa: E731
     a_rest = eqx.tree_at(lambda s: s.score, a_st, b_st.score)

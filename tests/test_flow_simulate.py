@@ -10,12 +10,14 @@ import pytest
 from jaxcave import flow
 
 
-def _random_model(seed):
+def _random_model(seed, one_d50=False):
     rng = np.random.default_rng(seed)
     nx, ny, nz = 8, 7, 9
     mat = rng.integers(0, 3, (nx, ny, nz)).astype(np.int32)
     dens = rng.uniform(1800, 3000, mat.shape)
     d50 = rng.uniform(0.05, 1.2, mat.shape)
+    if one_d50:  # the same draws otherwise: the same model with one d50
+        d50 = np.full(mat.shape, 0.5)
     cave = rng.random(mat.shape) > 0.15
     cave[:, :, 0:2] = True
     air = np.zeros(mat.shape, bool)

@@ -51,7 +51,7 @@ __all__ = [
 
 BACKENDS = ("jax", "native", "auto")
 _TARGET = "jaxcave_flow_period"
-_ABI = 3
+_ABI = 4
 # FlowParams.order -> the kernel's order code (flow_ffi.cc)
 _ORDERS = {"sweep": 0, "sequential": 1}
 assert set(_ORDERS) == set(ORDERS)
@@ -187,7 +187,14 @@ def _normalise(args, in_batched, size):
 
 @functools.cache
 def _kernel(
-    sx: int, sy: int, sz: int, threshold: int, order: int, cell_size: float, M: int
+    sx: int,
+    sy: int,
+    sz: int,
+    threshold: int,
+    order: int,
+    score: bool,
+    cell_size: float,
+    M: int,
 ):
     """The period as a function of the operands, with a batching rule that keeps
     read-only operands shared and runs a batch in one threaded call."""
@@ -220,6 +227,7 @@ def _kernel(
                 sz=np.int64(sz),
                 threshold=np.int64(threshold),
                 order=np.int64(order),
+                score=np.int64(score),
                 cell_size=np.float64(cell_size),
             )
         )
@@ -287,15 +295,16 @@ def run_period_native(
     ]
     fn = _kernel(  # params.order was validated by FlowParams
         geo.sx, geo.sy, geo.sz, int(params.threshold), _ORDERS[params.order],
-        float(geo.cell_size), geo.n_materials,
+        bool(params.score), float(geo.cell_size), geo.n_materials,
     )  # fmt: skip
     res = fn(*mut, *ro)
     new = dict(zip(_MUTABLE, res[:_N_MUT], strict=True))
     tn, bym, cells, d50s, attrs, counters = res[_N_MUT:]
     owed, ref = new.pop("owed"), new.pop("ref_tonnes")
     if not params.score:
-        # the kernel's score costs next to nothing (counted per carry); it is
-        # dropped so that score=False means the same on both backends
+        # the m = 0 sequential carry skips the score (it reads only the proposed
+        # cell of a move); the other carries' score is dropped here, so that
+        # score=False means the same on every path of both backends
         new["score"] = state.score
     st = eqx.tree_at(
         lambda s: tuple(getattr(s, n) for n in new), state, tuple(new.values())

@@ -26,9 +26,12 @@
 // of 8-byte cells (marker, distance gained this period): a void's next reads lie in
 // the lines of its last ones, the distance moves with the marker in the same line,
 // and the records of the parcels that moved (last-moved period, distance) are booked
-// as the copy is written back. The sequential carry prefetches a line up in the 9
-// columns around the void; a sweep prefetches the cells of the voids a few slots
-// ahead (the voids of a sweep are independent).
+// as the copy is written back. The sequential carry with m = 0 draws its proposals
+// (d^-n over all 9, taken if granular, else redrawn from Eq. 4: exact) 16 moves
+// ahead and prefetches the cell the void will reach, so its reads do not wait on
+// each other; with m != 0 it prefetches a line up in the 9 columns around the void;
+// a sweep prefetches the cells of the voids a few slots ahead (the voids of a sweep
+// are independent).
 // d50 enters through a per-worker table of (ln d50, d50^-m) filled at first touch.
 //
 // Batches (vmap): every argument has either no leading axis or one leading axis of
@@ -65,7 +68,7 @@ namespace ffi = xla::ffi;
 namespace {
 
 constexpr int32_t kVoid = -1, kGap = -2, kAir = -3;
-constexpr int kAbi = 3;
+constexpr int kAbi = 4;
 // FlowParams.order: 0 "sweep" (synchronous sweeps, the JAX kernel's order), 1
 // "sequential" (each void carried to the top before the next draw).
 constexpr int kOrderSweep = 0, kOrderSequential = 1;
@@ -161,6 +164,7 @@ struct Problem {  // sizes shared by every replicate of a call
   int uniform_d50 = -1;  // 1 if the d50 table shared by the batch has one value, 0 if
                          // not, -1 if each replicate has its own (is_uniform)
   int order;  // kOrderSequential or kOrderSweep
+  bool score;  // FlowParams.score: book the score (false: the m = 0 carry skips it)
   double cs;
 };
 
@@ -203,6 +207,7 @@ struct Replicate {
   float stepf[9];  // metres, added to a moving parcel's cell
   int64_t moves = 0;
   bool uniform_d50 = false;
+  bool score_on = true;
   double sc_n = 0.0, sc_m = 0.0;
 
   inline const Tab& table(int32_t mk) {
@@ -291,7 +296,8 @@ struct Replicate {
   // Carry the void of slot s up until it leaves, settles, or must wait.
   // Returns true if anything changed.
   bool carry(Rng& rng, int64_t s) {
-    return m == 0.0 ? carry_m0(rng, s) : carry_t(rng, s);
+    if (m != 0.0) return carry_t(rng, s);
+    return score_on ? carry_m0<true>(rng, s) : carry_m0<false>(rng, s);
   }
 
   // Inverse-CDF choice among the 9 weights w (total > u >= 0): the first candidate
@@ -402,43 +408,123 @@ struct Replicate {
     return src;
   }
 
-  // Carry for m = 0: the plain loop's moves (weights d^-n over the granular
-  // candidates, the same inverse-CDF choice); with several d50, (position, choice)
-  // is appended to the trail and the d/dm score booked after the carry.
+  // ---- the m = 0 carry: proposals from d^-n, accepted if granular ----------------
+  // Eq. 4 with m = 0 is d^-n over the granular candidates: the carry proposes one
+  // of all 9 by d^-n (an alias table, one uniform) and takes it if its cell is
+  // granular; if not, it draws again from the exact Eq. 4 over the granular ones (a
+  // rejection sampler cut after one try: P(j) = w_j / W + (1 - W_g / W) w_j / W_g =
+  // w_j / W_g, Paper 5 Eq. 4 exactly). The proposals depend on no cell, so they are
+  // drawn kAhead moves before they are used, kept in a ring, and the cell the void
+  // will reach if they are all accepted is prefetched: the carry's reads no longer
+  // wait on each other (the plain loop's chain of dependent reads, one level per
+  // move). A proposal that is never used (the carry ends) stays in the ring for the
+  // next carry: nothing that decided the end depended on it.
+  static constexpr int kAhead = 16;  // a power of 2
+  int ring[kAhead];
+  int head = 0;
+  bool ring_full = false;
+  double aprob[9];  // alias table of d^-n over the 9 candidates (Vose)
+  int alias[9];
+
+  void build_alias() {
+    double tot = 0.0, q[9];
+    for (int r = 0; r < 9; r++) tot += wd[r];
+    int small[9], large[9], ns = 0, nl = 0;
+    for (int r = 0; r < 9; r++) {
+      q[r] = wd[r] * 9.0 / tot;
+      alias[r] = r;
+      aprob[r] = 1.0;
+      (q[r] < 1.0 ? small[ns++] : large[nl++]) = r;
+    }
+    while (ns > 0 && nl > 0) {
+      const int a = small[--ns], b = large[--nl];
+      aprob[a] = q[a];
+      alias[a] = b;
+      q[b] = (q[b] + q[a]) - 1.0;
+      (q[b] < 1.0 ? small[ns++] : large[nl++]) = b;
+    }
+    // what is left has q = 1 up to round-off: always itself
+    while (nl > 0) aprob[large[--nl]] = 1.0;
+    while (ns > 0) aprob[small[--ns]] = 1.0;
+  }
+  inline int propose(Rng& rng) {
+    const double t = rng.uniform() * 9.0;
+    const int i = std::min((int)t, 8);
+    return (t - (double)i) < aprob[i] ? i : alias[i];
+  }
+
+  // Carry for m = 0; with Score, the d/dn score by mask of granular candidates (and
+  // for several d50 the trail for the d/dm score), which needs all 9 cells of every
+  // move; without, a move reads the proposed cell only. The moves are the same.
+  template <bool Score>
   bool carry_m0(Rng& rng, int64_t s) {
+    if (!ring_full) {
+      for (int i = 0; i < kAhead; i++) ring[i] = propose(rng);
+      ring_full = true;
+    }
     int64_t v = spos[s];
+    // la: where the void is after the kAhead proposals in the ring, if all are taken
+    // (only cells at least a column and a row from either end of the grid are
+    // prefetched, with their 9 candidates: the addresses stay in the grid)
+    const int64_t lo = up[8] + 1;
+    const uint64_t span = (uint64_t)std::max<int64_t>(0, P.size - 2 * lo);
+    int64_t la = v;
+    for (int i = 0; i < kAhead; i++) {
+      la += up[ring[(head + i) & (kAhead - 1)]];
+      if ((uint64_t)(la - lo) < span) __builtin_prefetch(grid.p + la);
+    }
     int64_t nmv = 0;
     for (;;) {
-      JAXCAVE_PREFETCH_COLUMNS(v);
+      const int j0 = ring[head];
+      int32_t x = grid[v + up[j0]];
       int32_t mk[9];
-      double w[9], tot = 0.0;
-      for (int r = 0; r < 9; r++) {
-        const int32_t x = grid[v + up[r]];
-        mk[r] = x;
-        w[r] = x >= 0 ? wd[r] : 0.0;
-        tot += w[r];
-      }
-      if (!(tot > 0.0)) {
-        settle(s, v, mk);  // air: the free surface subsides
+      if (Score)
+        for (int r = 0; r < 9; r++) mk[r] = grid[v + up[r]];
+      int j = j0;
+      if (x < 0) {  // proposal not granular: Eq. 4 over the granular candidates
+        double w[9], tot = 0.0;
+        for (int r = 0; r < 9; r++) {
+          if (!Score) mk[r] = grid[v + up[r]];
+          w[r] = mk[r] >= 0 ? wd[r] : 0.0;
+          tot += w[r];
+        }
+        if (!(tot > 0.0)) {
+          settle(s, v, mk);  // air: the free surface subsides
+          break;
+        }
+        if (P.thr > 1 && !enough_voids(v)) break;
+        j = choose(w, rng.uniform() * tot);
+        x = mk[j];
+        la += up[j] - up[j0];
+      } else if (P.thr > 1 && !enough_voids(v)) {
         break;
       }
-      if (P.thr > 1 && !enough_voids(v)) break;
-      const double u = rng.uniform() * tot;
-      const int j = choose(w, u);
-      {  // d/dn log p_j = E_p[ln d] - ln d_j: moves counted by mask and by j, and
-         // summed once after the period (score_counts), off the carry's chain
+      // the proposal is used: the ring takes the next one, and the cell the void
+      // reaches kAhead moves on (if every proposal is taken) is fetched now
+      const int jn = propose(rng);
+      ring[head] = jn;
+      head = (head + 1) & (kAhead - 1);
+      la += up[jn];
+      if ((uint64_t)(la - lo) < span) {
+        if (Score)
+          for (int r = 0; r < 9; r++) __builtin_prefetch(grid.p + la + up[r]);
+        else
+          __builtin_prefetch(grid.p + la);
+      }
+      if (Score) {  // d/dn log p_j = E_p[ln d] - ln d_j: moves counted by mask and
+                    // by j, and summed once after the period (score_counts)
         unsigned mask = 0;
         for (int r = 0; r < 9; r++) mask |= (unsigned)(mk[r] >= 0) << r;
         n_mask[mask]++;
         n_mask[512 + j]++;
+        if (!uniform_d50) tr[ntr++] = pack(v, j);
       }
-      if (!uniform_d50) tr[ntr++] = pack(v, j);
-      v = move(v, j, mk[j]);
+      v = move(v, j, x);
       nmv++;
     }
     spos[s] = (int32_t)v;
     moves += nmv;
-    if (!uniform_d50) score_trail();
+    if (Score && !uniform_d50) score_trail();
     return nmv > 0 || !sact[s];
   }
 
@@ -656,6 +742,8 @@ struct Replicate {
     if (m == 0.0)  // a single d50 makes every d/dm term 0: skip reading d50
       uniform_d50 = P.uniform_d50 >= 0 ? P.uniform_d50 == 1 : is_uniform(pd50, N);
     if (m == 0.0) tabulate_masks();
+    build_alias();
+    score_on = P.score;
     trail.resize((size_t)P.sz + 2);
     tr = trail.data();
     Rng rng(seed);
@@ -964,7 +1052,7 @@ ffi::Error run_batch(const Problem& P0, std::vector<View>& in, std::vector<View>
 
 ffi::Error FlowPeriodImpl(ffi::RemainingArgs args, ffi::RemainingRets rets, int64_t sx,
                           int64_t sy, int64_t sz, int64_t threshold, int64_t order,
-                          double cell_size) {
+                          int64_t score, double cell_size) {
   if (args.size() != kArgs || rets.size() != kRets)
     return ffi::Error::InvalidArgument("native flow kernel: wrong number of operands");
   std::vector<View> in, out;
@@ -1005,6 +1093,7 @@ ffi::Error FlowPeriodImpl(ffi::RemainingArgs args, ffi::RemainingRets rets, int6
     return ffi::Error::InvalidArgument("native flow kernel: unknown order");
   P.order = (int)order;
   P.cs = cell_size;
+  P.score = score != 0;
   if (in[A_GRID].dims[0] != P.size)
     return ffi::Error::InvalidArgument("native flow kernel: grid size mismatch");
   const ffi::DataType rp = in[A_PDENS].type, rd = in[A_DIST].type;
@@ -1030,6 +1119,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxcaveFlowPeriod, FlowPeriodImpl,
                                   .Attr<int64_t>("sz")
                                   .Attr<int64_t>("threshold")
                                   .Attr<int64_t>("order")
+                                  .Attr<int64_t>("score")
                                   .Attr<double>("cell_size"));
 
 // ---- the Python module: hands the handler to jax.ffi.register_ffi_target ----------
