@@ -388,12 +388,13 @@ struct Replicate {
     return cnt >= P.thr;
   }
 
-  // The void at v reads one cell in each of the 9 columns around it a level up; a
-  // line (8 levels) further up, the same columns are fetched now, so that the lines
-  // have arrived when the void gets there (measured on the mine grid, moves per
-  // second of a plain loop in this layout: 1.3x those of no prefetch; 4 or 24
-  // levels ahead, or the centre column only, less). A macro, not a function: GCC
-  // finds a function that only prefetches free of side effects and deletes the call.
+  // (The carry for m != 0.) The void at v reads one cell in each of the 9 columns
+  // around it a level up; a line (8 levels) further up, the same columns are fetched
+  // now, so that the lines have arrived when the void gets there (measured on the
+  // mine grid, moves per second of a plain loop in this layout: 1.3x those of no
+  // prefetch; 4 or 24 levels ahead, or the centre column only, less). A macro, not a
+  // function: GCC finds a function that only prefetches free of side effects and
+  // deletes the call.
 #define JAXCAVE_PREFETCH_COLUMNS(v)                                         \
   do {                                                                      \
     for (int r_ = 0; r_ < 9; r_++) __builtin_prefetch(grid.p + (v) + up[r_] + 8); \
@@ -681,13 +682,29 @@ struct Replicate {
       choice.push_back({sl, v + up[j], mk[j], enc, j, false});
     }
     // --- claims: drawpoints first, then the oldest void ---
+    // The claims and the cells of the moves are a random access each, into arrays
+    // the size of the grid, and independent of each other: the claims loop fetches
+    // the claim 64 choices on, the writes the cells 32 choices on (perf had put 12 %
+    // of a sweep's samples on each of these two loads; docs/performance.md)
+    constexpr size_t kAheadW = 32, kAheadC = 64;  // the claims loop is shorter
+    const size_t nc = choice.size();
     for (const Draw& dr : draws) claim[dr.cell] = INT32_MIN;
-    for (const Choice& c : choice) claim[c.tgt] = std::min(claim[c.tgt], c.enc);
+    for (size_t i = 0; i < nc; i++) {
+      if (i + kAheadC < nc) __builtin_prefetch(claim + choice[i + kAheadC].tgt, 1);
+      const Choice& c = choice[i];
+      claim[c.tgt] = std::min(claim[c.tgt], c.enc);
+    }
     for (Choice& c : choice) c.win = claim[c.tgt] == c.enc;
     for (const Draw& dr : draws) claim[dr.cell] = kFree;
     for (const Choice& c : choice) claim[c.tgt] = kFree;
     // --- writes (disjoint: targets and draw cells are granular, voids are not) ---
-    for (const Choice& c : choice) {
+    for (size_t i = 0; i < nc; i++) {
+      if (i + kAheadW < nc) {
+        const Choice& a = choice[i + kAheadW];
+        __builtin_prefetch(grid.p + a.tgt, 1);
+        __builtin_prefetch(grid.p + spos[a.slot], 1);
+      }
+      const Choice& c = choice[i];
       if (!c.win) continue;
       spos[c.slot] = (int32_t)move(spos[c.slot], c.j, c.mt);  // = c.tgt
       moves++;
