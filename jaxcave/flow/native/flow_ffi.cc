@@ -207,7 +207,6 @@ struct Replicate {
   float stepf[9];  // metres, added to a moving parcel's cell
   int64_t moves = 0;
   bool uniform_d50 = false;
-  bool score_on = true;
   double sc_n = 0.0, sc_m = 0.0;
 
   inline const Tab& table(int32_t mk) {
@@ -297,7 +296,7 @@ struct Replicate {
   // Returns true if anything changed.
   bool carry(Rng& rng, int64_t s) {
     if (m != 0.0) return carry_t(rng, s);
-    return score_on ? carry_m0<true>(rng, s) : carry_m0<false>(rng, s);
+    return P.score ? carry_m0<true>(rng, s) : carry_m0<false>(rng, s);
   }
 
   // Inverse-CDF choice among the 9 weights w (total > u >= 0): the first candidate
@@ -760,7 +759,6 @@ struct Replicate {
       uniform_d50 = P.uniform_d50 >= 0 ? P.uniform_d50 == 1 : is_uniform(pd50, N);
     if (m == 0.0) tabulate_masks();
     build_alias();
-    score_on = P.score;
     trail.resize((size_t)P.sz + 2);
     tr = trail.data();
     Rng rng(seed);
