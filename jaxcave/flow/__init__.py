@@ -20,7 +20,7 @@ from ._cave import (
     simulate_cave,
     simulate_cave_ensemble,
 )
-from ._grad import expected_grad, score_function_estimate
+from ._grad import expected_grad, score_function_estimate, with_score
 from ._kernel import PathwiseGradientError, PeriodRecord, run_period
 from ._markers import marker_recovery, recovery_metrics, synthetic_recoveries
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
@@ -116,6 +116,7 @@ __all__ = [
     "simulate_ensemble",
     "simulate_scan",
     "synthetic_recoveries",
+    "with_score",
     "zone_height",
     "zone_width",
 ]

@@ -37,7 +37,7 @@ import numpy as np
 from ._model import BlockModel, Drawpoints, FlowParams
 from ._state import FlowState, replicate, replicate_axes
 
-__all__ = ["expected_grad", "score_function_estimate"]
+__all__ = ["expected_grad", "score_function_estimate", "with_score"]
 
 
 def score_function_estimate(losses, scores, *, baseline: str = "loo"):
@@ -47,7 +47,10 @@ def score_function_estimate(losses, scores, *, baseline: str = "loo"):
         losses: per-replicate loss, ``(R,)``.
         scores: per-replicate score ``(R, 2)`` (``FlowState.score`` of each
             replicate, minus the score of the starting state if the run resumed
-            from one), columns ``[d/dn, d/dm] log P``.
+            from one), columns ``[d/dn, d/dm] log P``. The runs must have been
+            made with ``FlowParams(..., score=True)`` (:func:`with_score`): with
+            the default ``score=False`` the score stays 0 and so would the
+            estimate.
         baseline: ``"loo"`` (leave-one-out mean of the other replicates' losses;
             default) or ``"none"`` (plain ``L * score``, higher variance).
 
@@ -82,6 +85,20 @@ def score_function_estimate(losses, scores, *, baseline: str = "loo"):
     return jnp.mean(L), grad, se
 
 
+def with_score(params: FlowParams) -> FlowParams:
+    """``params`` with ``score=True`` (the same n, m, threshold and order).
+
+    ``FlowParams.score`` defaults to False: runs that estimate no gradient skip
+    the score's work. The estimators call this on the parameters they are given,
+    so a caller never has to; a caller of :func:`score_function_estimate` on its
+    own runs uses it (or passes ``score=True``) before simulating.
+    """
+    if params.score:
+        return params
+    # score is a static field, which eqx.tree_at cannot replace: rebuild
+    return FlowParams(params.n, params.m, params.threshold, params.order, score=True)
+
+
 def _as_params(params: FlowParams, g) -> FlowParams:
     # tree_at: a gradient may be negative, which FlowParams' own checks reject
     return eqx.tree_at(lambda p: (p.n, p.m), params, (g[0], g[1]))
@@ -111,8 +128,10 @@ def expected_grad(
         loss: ``loss(state, history) -> scalar`` of one replicate (its final
             :class:`FlowState` and :class:`PeriodRecord` history stacked over
             periods). It must depend on the parameters only through the run.
-        params: the rule parameters where the gradient is taken (with
-            ``score=True``, the default).
+        params: the rule parameters where the gradient is taken. The runs
+            accumulate the score whatever ``params.score`` says (it is switched
+            on here: :func:`with_score`), so ``FlowParams(4.0, 0.0)`` works as
+            it is; the returned pytrees carry ``score=True``.
         keys: ``(R,)`` keys, R >= 2 (a few hundred for a useful standard error).
         block_model, drawpoints, schedule: as :func:`simulate`.
         states: resume from these batched states (leading axis R); their score
@@ -131,12 +150,10 @@ def expected_grad(
     """
     from ._simulate import simulate_ensemble
 
-    if not params.score:
-        raise ValueError(
-            "expected_grad: FlowParams.score=False, but the estimate is built from "
-            "the score of each replicate; pass FlowParams(..., score=True) (the "
-            "default)"
-        )
+    # the estimate is built from each replicate's score: switch it on whatever
+    # the caller's parameters say (FlowParams defaults to score=False, which only
+    # saves work; the trajectory is the same)
+    params = with_score(params)
     R = keys.shape[0]
     bs = R if batch_size is None else int(batch_size)
     if bs < 1:

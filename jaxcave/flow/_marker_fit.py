@@ -3,8 +3,8 @@
 Kept apart from :mod:`jaxcave.flow._markers` because it rests on the flow's
 score-function gradient estimator ``jaxcave.flow.expected_grad(loss, params, keys,
 block_model, drawpoints, schedule, ...) -> (mean loss, gradient, standard error)``,
-which is built with the flow calibration; where that estimator is not installed,
-:func:`fit_recoveries` raises ``ImportError`` saying so.
+which switches ``FlowParams.score`` on for its runs (the fit's last ensemble, which
+estimates no gradient, runs without it).
 
 Method of moments: the statistic of a run is the **lateral reach** of the
 recoveries, the mean over the installed markers of the plan distance (in cells)
@@ -95,7 +95,7 @@ def fit_recoveries(
     n_bounds=(0.5, 20.0),
     steps: int = 8,
     backend: str = "jax",
-    order: str = "sweep",
+    order: str = "sequential",
 ) -> MarkerFit:
     """Fit n to a marker trial for each void threshold (module docstring).
 
@@ -111,19 +111,14 @@ def fit_recoveries(
         n_bounds: n is kept inside these.
         steps: Newton steps per threshold.
         backend: the flow kernel.
-        order: the processing order of the voids (``FlowParams.order``).
+        order: the processing order of the voids (``FlowParams.order``; the
+            default, ``"sequential"``, is ``FlowParams``' own).
 
     Returns:
         :class:`MarkerFit` (``loss``: the squared standardised mismatch of the
         recovered fraction at the fit, the threshold criterion).
     """
-    try:
-        from ._grad import expected_grad
-    except ImportError:
-        raise ImportError(
-            "fit_recoveries needs jaxcave.flow.expected_grad (the flow's "
-            "score-function gradient estimator), which this build does not have"
-        ) from None
+    from ._grad import expected_grad
     from ._simulate import simulate_ensemble
 
     cid = np.asarray(cell_ids)

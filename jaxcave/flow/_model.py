@@ -18,7 +18,8 @@ from .._validate import is_concrete as _concrete
 
 __all__ = ["BlockModel", "Drawpoints", "FlowParams", "ORDERS", "make_schedule"]
 
-#: Processing orders of the voids of a period (docs/flow.md, "Processing order").
+#: Processing orders of the voids of a period (docs/flow.md, "Processing order");
+#: ``FlowParams`` defaults to ``"sequential"``.
 ORDERS = ("sweep", "sequential")
 
 
@@ -35,34 +36,38 @@ class FlowParams(eqx.Module):
         threshold: minimum number of voids in the 3x3x2 neighbourhood of a void
             (itself included, Eq. 2) for it to move (Eq. 3). Static integer >= 1.
         order: the processing order of the voids of a period, a model choice
-            (static; docs/flow.md, "Processing order"): ``"sweep"`` (default:
-            synchronous sweeps, every void in flight moves at most once per sweep
-            against the start-of-sweep grid) or ``"sequential"`` (drawpoints draw
-            in turn and each new void is carried as far as it goes before the
-            next draw). Both backends follow the same order for the same value.
+            (static; docs/flow.md, "Processing order"): ``"sequential"``
+            (default: drawpoints draw in turn and each new void is carried as far
+            as it goes before the next draw; the order every calibration in
+            :mod:`jaxcave.scenarios` was fitted in) or ``"sweep"`` (synchronous
+            sweeps, every void in flight moves at most once per sweep against the
+            start-of-sweep grid). Both backends follow the same order for the
+            same value.
         score: whether a period accumulates ``FlowState.score``, the d/dn and
-            d/dm log-probability of its random choices that
-            :func:`~jaxcave.flow.expected_grad` needs (static; default True).
-            ``False`` leaves the score as it was and skips that work (the same
-            trajectory for the same key): a run that estimates no gradient
-            needs no score; what it costs on the mine grid, per kernel, is
-            measured in docs/performance.md.
+            d/dm log-probability of its random choices (static; default False).
+            Only a gradient estimate reads it:
+            :func:`~jaxcave.flow.expected_grad` and the fits built on it switch
+            it on themselves; a caller of
+            :func:`~jaxcave.flow.score_function_estimate` on its own runs passes
+            ``score=True``. The trajectory is the same for the same key either
+            way; what the score costs on the mine grid, per kernel, is measured
+            in docs/performance.md.
     """
 
     n: jax.Array
     m: jax.Array
     threshold: int = eqx.field(static=True, default=1)
-    order: str = eqx.field(static=True, default="sweep")
-    score: bool = eqx.field(static=True, default=True)
+    order: str = eqx.field(static=True, default="sequential")
+    score: bool = eqx.field(static=True, default=False)
 
     def __init__(
         self,
         n=4.0,
         m=0.0,
         threshold: int = 1,
-        order: str = "sweep",
+        order: str = "sequential",
         *,
-        score: bool = True,
+        score: bool = False,
     ):
         dt = _float_dtype()
         self.n = jnp.asarray(n, dt) if _concrete(n) else n

@@ -51,8 +51,8 @@ class Scenario:
             dilution.
         n, m, threshold: flow parameters (Paper 5, Eqs. 2-4).
         order: ``[flow] order``, the processing order of the voids of a period
-            (``"sweep"``, the default, or ``"sequential"``; a model choice,
-            :class:`jaxcave.flow.FlowParams`).
+            (``"sequential"``, the default and the order of the calibrations, or
+            ``"sweep"``; a model choice, :class:`jaxcave.flow.FlowParams`).
         replicates, seed: ensemble size and the integer seed of ``jax.random.key``.
         percentiles: ensemble percentiles reported when replicates > 1.
         figures, fields: write the PNG figures / VTK fields.
@@ -117,7 +117,7 @@ class Scenario:
     backend: str = "jax"
     column_width_m: float | None = None
     cave: CaveScenario | None = None
-    order: str = "sweep"
+    order: str = "sequential"
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -284,7 +284,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise r.error(
             "flow.backend", f"expected one of {', '.join(_BACKENDS)}", backend
         )
-    order = r.string("flow", "order", "sweep")
+    # the default is FlowParams' own: the order the calibrations were fitted in
+    order = r.string("flow", "order", "sequential")
     if order not in _ORDERS:
         raise r.error(
             "flow.order",

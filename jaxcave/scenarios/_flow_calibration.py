@@ -86,7 +86,9 @@ def _isolated_dp():
 @dataclasses.dataclass
 class Readings:
     """Per replicate (R) and reading (K): IMZ width, radius and height (m), mass
-    drawn (kg) and the score ``[d/dn, d/dm] log P`` of the run up to the reading."""
+    drawn (kg) and the score ``[d/dn, d/dm] log P`` of the run up to the reading
+    (0 unless the run's ``FlowParams.score`` is True, as :func:`fit_isolated_draw`
+    sets it)."""
 
     mass_kg: np.ndarray  # (K,) scheduled
     drawn_kg: np.ndarray  # (R, K)
@@ -103,7 +105,8 @@ def isolated_draw_readings(
     params: flow.FlowParams, keys, masses_kg, *, backend: str = "auto"
 ) -> Readings:
     """Run the isolated draw (one replicate per key) and read the IMZ after each of
-    the cumulative masses ``masses_kg``."""
+    the cumulative masses ``masses_kg``. The score is accumulated only when
+    ``params.score`` is True (``flow.with_score(params)``)."""
     bm = physical_model_block_model()
     dps = _isolated_dp()
     masses = np.asarray(masses_kg, float)
@@ -171,7 +174,7 @@ def fit_isolated_draw(
     steps: int = 6,
     n_bounds=(0.5, 20.0),
     backend: str = "auto",
-    order: str = "sweep",
+    order: str = "sequential",
     log=print,
 ):
     """Fit n for one threshold by Gauss-Newton on the mean early residuals.
@@ -181,7 +184,8 @@ def fit_isolated_draw(
     (score function) and takes the Gauss-Newton step, clipped to 3 units and to
     ``n_bounds``; a step that does not lower the loss halves the clip and
     restarts from the best n so far. ``order`` is the processing order of the
-    voids (``FlowParams.order``: the fit holds for that order). Returns a dict
+    voids (``FlowParams.order``: the fit holds for that order; default
+    ``"sequential"``, ``FlowParams``' own). Returns a dict
     with ``n``, ``loss`` (mean squared mean residual, cm^2), ``n_se`` and
     ``history``; ``flows`` False if the drawpoint could not draw (threshold too
     high for its footprint).
@@ -191,7 +195,8 @@ def fit_isolated_draw(
     delta = 3.0  # trust radius on the step (units of n)
     best = None
     for it in range(steps + 1):
-        p = flow.FlowParams(n, 0.0, threshold, order=order)
+        # the Jacobian is built from the runs' score: switched on here
+        p = flow.FlowParams(n, 0.0, threshold, order=order, score=True)
         rd = isolated_draw_readings(p, keys, FIT_KG, backend=backend)
         if np.mean(rd.drawn_kg[:, -1]) < 0.5 * FIT_KG[-1]:
             log(f"  threshold {threshold}: the drawpoint cannot draw (blocked)")
