@@ -6,8 +6,9 @@ variance and sqrt(h) scaling, threshold, air gap, m = 0) and the conservation,
 determinism, checkpoint/resume and bookkeeping tests of tests/test_flow_simulate.py
 are run *unchanged* with the native kernel: a fixture swaps ``flow.run_period``,
 ``flow.simulate``, ``flow.simulate_ensemble`` and ``flow.simulate_scan`` for their
-``backend="native"`` versions. Their references are independent of both kernels
-(numpy convolutions, Eq. 4 by hand, counting). Added here: agreement in
+``backend="native"`` versions. They run the default order, sequential;
+tests/test_flow_order.py runs them in the sweep order on both kernels. Their
+references are independent of both kernels (numpy convolutions, Eq. 4 by hand, counting). Added here: agreement in
 distribution between the backends (two-sample tests), mixing backends mid-run,
 float32, and the failure modes (no compiler, bad backend name).
 
@@ -298,7 +299,7 @@ def test_score_matches_the_chosen_path(m, one_d50):
     bm = flow.BlockModel(np.zeros((nx, ny, nz), np.int32), 2700.0, d50, cell_size=1.0)
     dps = flow.Drawpoints(["a"], [(2, 2, 0)])
     n = 3.0
-    p = flow.FlowParams(n, m)
+    p = flow.FlowParams(n, m, score=True)
     t = float(bm.cell_tonnes[0, 0, 0])
     st = flow.init_state(bm, dps, log_capacity=16)
     g = st.geometry
@@ -359,8 +360,8 @@ def test_score_is_zero_for_one_d50_and_one_candidate():
     t = float(bm.cell_tonnes[0, 0, 0])
     st = flow.init_state(bm, dps, log_capacity=8)
     st, rec = flow.run_period(
-        st, jnp.asarray([3 * t]), flow.FlowParams(4.0, 1.0), key=jax.random.key(0),
-        backend="native",
+        st, jnp.asarray([3 * t]), flow.FlowParams(4.0, 1.0, score=True),
+        key=jax.random.key(0), backend="native",
     )  # fmt: skip
     assert int(rec.moves) > 0
     np.testing.assert_array_equal(np.asarray(st.score), 0.0)
@@ -368,8 +369,8 @@ def test_score_is_zero_for_one_d50_and_one_candidate():
     bm = flow.BlockModel(bm.material, bm.density, 0.3, cell_size=bm.cell_size)
     st = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
     st, rec = flow.run_period(
-        st, jnp.asarray(sched[0]), flow.FlowParams(4.0, 0.0), key=jax.random.key(1),
-        backend="native",
+        st, jnp.asarray(sched[0]), flow.FlowParams(4.0, 0.0, score=True),
+        key=jax.random.key(1), backend="native",
     )  # fmt: skip
     assert int(rec.moves) > 0 and float(st.score[0]) != 0.0
     assert float(st.score[1]) == 0.0

@@ -1,14 +1,16 @@
 """The processing order of the voids (``FlowParams.order``), a model choice.
 
-- ``order`` is validated, static, and survives jit, vmap, ``tree_at`` and the
-  places that rebuild parameters (gradients, fits, the scenario runner).
-- The sequential order, in the pure-JAX kernel and in the native one, passes the
-  exact tests of the sweep kernel
-  (tests/test_flow_rule.py, tests/test_flow_simulate.py: H-fold convolution of the
-  3x3 kernel, two-material Eq. 4, lateral variance, threshold, air gap, m = 0,
-  exact conservation, determinism, checkpoint/resume, vmap = single runs): a
-  fixture makes ``flow.FlowParams`` default to ``order="sequential"`` and the tests
-  run unchanged. Their references are independent of the kernels.
+- ``order`` is validated, static, defaults to ``"sequential"`` (the calibrations'
+  order; also in scenarios), and survives jit, vmap, ``tree_at`` and the places
+  that rebuild parameters (gradients, fits, the scenario runner); the fits run the
+  order they are given (their first step equals a direct ensemble in that order).
+- The sweep order, in the pure-JAX kernel and in the native one, passes the exact
+  tests that tests/test_flow_rule.py, tests/test_flow_simulate.py (JAX) and
+  tests/test_flow_native.py (native) run on the default, sequential order (H-fold
+  convolution of the 3x3 kernel, two-material Eq. 4, lateral variance, threshold,
+  air gap, m = 0, exact conservation, determinism, checkpoint/resume, vmap = single
+  runs): a fixture makes ``flow.FlowParams`` default to ``order="sweep"`` and the
+  tests run unchanged. Their references are independent of the kernels.
 - Where the rule leaves no choice (a two-column chimney and n = 60, so each move
   has one candidate or one of weight 1 - 1e-9), the JAX sequential kernel equals the
   native kernel move for move, waiting voids and threshold included, and the sweep
@@ -59,7 +61,10 @@ needs_native = pytest.mark.skipif(
 
 
 def test_order_is_validated_with_field_value_and_expectation():
-    assert FlowParams(4.0).order == "sweep"  # the one default of both backends
+    # the one default of both backends: the order the calibrations were fitted in;
+    # and no score unless a gradient is asked
+    assert FlowParams(4.0).order == "sequential" and FlowParams(4.0).score is False
+    assert FlowParams(4.0, 0.0, 2, order="sweep").order == "sweep"
     assert FlowParams(4.0, 0.0, 2, order="sequential").order == "sequential"
     for bad in ("random", "Sweep", 1, None):
         with pytest.raises(ValueError, match=r"FlowParams\.order=.*expected one of "
@@ -68,10 +73,12 @@ def test_order_is_validated_with_field_value_and_expectation():
     # static: not a leaf, part of the tree structure
     p = FlowParams(4.0, 0.5, order="sequential")
     assert len(jax.tree.leaves(p)) == 2
-    assert jax.tree.structure(p) != jax.tree.structure(FlowParams(4.0, 0.5))
+    assert jax.tree.structure(p) != jax.tree.structure(
+        FlowParams(4.0, 0.5, order="sweep")
+    )
 
 
-def test_order_survives_transformations_and_rebuilds(monkeypatch):
+def test_order_survives_transformations_and_rebuilds():
     p = FlowParams(3.0, 0.5, 2, order="sequential")
     assert eqx.filter_jit(lambda q: q)(p).order == "sequential"
     assert jax.jit(lambda q: q)(p).order == "sequential"
@@ -92,36 +99,53 @@ def test_order_survives_transformations_and_rebuilds(monkeypatch):
     assert _no_pathwise_gradient(p).order == "sequential"
     assert _as_params(p, jnp.asarray([-0.3, 0.1])).order == "sequential"
 
-    # the fits that build FlowParams from scalars take the order and pass it on
-    seen = []
-
-    class _Stop(Exception):
-        pass
-
-    def spy(loss, params, *a, **k):
-        seen.append(params.order)
-        raise _Stop
-
-    monkeypatch.setattr(flow._grad, "expected_grad", spy)
-    with pytest.raises(_Stop):
-        _marker_fit.fit_recoveries(
-            bm, dps, sched, np.array([0]), flow.synthetic_recoveries(st, [0]),
-            keys=jax.random.split(jax.random.key(0), 2), order="sequential",
-        )  # fmt: skip
-
-    def spy2(params, keys, masses, *, backend="auto"):
-        seen.append(params.order)
-        raise _Stop
-
-    monkeypatch.setattr(
-        "jaxcave.scenarios._flow_calibration.isolated_draw_readings", spy2
-    )
-    with pytest.raises(_Stop):
-        sc.fit_isolated_draw(2, jax.random.split(jax.random.key(0), 2),
-                             order="sequential", log=lambda *a: None)  # fmt: skip
-    assert seen == ["sequential", "sequential"]
     # the calibrated flow was fitted with the sequential order and says so
     assert FlowParams(**sc.CALIBRATED_FLOW).order == "sequential"
+
+
+def test_fits_run_the_order_they_are_given():
+    """The fits build FlowParams from scalars and an ``order``: the first step of
+    each (its ensemble mean at n0) equals a direct ensemble run in that order with
+    the same keys, and differs from the other order's (threshold 2: voids wait,
+    and the two orders' trajectories part). The marker fit's mean is the lateral
+    reach of ``lateral_reach``; the flow calibration's the mean early residuals."""
+    backend = "native" if flow.native_available() else "jax"
+    keys = jax.random.split(jax.random.key(0), 4)
+    bm, dps, sched = sim._random_model(5)
+    st = flow.init_state(bm, dps, log_capacity=64)
+    cid = np.flatnonzero(np.asarray(bm.granular).reshape(-1))
+    obs = flow.synthetic_recoveries(st, cid)
+    stat = _marker_fit.lateral_reach(cid, dps, bm.shape)
+    direct = {}
+    for order in flow._model.ORDERS:
+        sts, h = flow.simulate_ensemble(
+            bm, dps, sched, FlowParams(4.0, 0.0, 2, order=order), keys=keys,
+            progress=False, backend=backend,
+        )  # fmt: skip
+        direct[order] = float(jnp.mean(jax.vmap(stat, in_axes=(
+            flow.replicate_axes(sts), 0))(sts, h)))  # fmt: skip
+    assert direct["sweep"] != direct["sequential"]
+    for order in flow._model.ORDERS:
+        fit = _marker_fit.fit_recoveries(
+            bm, dps, sched, cid, obs, keys=keys, thresholds=(2,), steps=0,
+            backend=backend, order=order,
+        )  # fmt: skip
+        assert fit.history[0][1] == 4.0 and fit.history[0][2] == direct[order]
+    # the flow calibration: residual means of its first step against the readings
+    from jaxcave.scenarios._flow_calibration import FIT_KG, residuals
+
+    k2 = keys[:2]
+    means = {}
+    for order in flow._model.ORDERS:
+        rd = sc.isolated_draw_readings(
+            FlowParams(4.0, 0.0, 2, order=order), k2, FIT_KG, backend=backend
+        )
+        means[order] = residuals(rd)[0].mean(0)
+        out = sc.fit_isolated_draw(
+            2, k2, steps=0, backend=backend, order=order, log=lambda *a: None
+        )
+        np.testing.assert_array_equal(out["history"][0][2], means[order])
+    assert not np.array_equal(means["sweep"], means["sequential"])
 
 
 def test_scenario_key_flow_order(tmp_path):
@@ -134,109 +158,124 @@ def test_scenario_key_flow_order(tmp_path):
     assert _scenario._ORDERS == flow._model.ORDERS
     data = tmp_path / "data"
     shutil.copytree(BUNDLED, data)
+    # no [flow] order: the default law, FlowParams' own (the calibrations' order)
     s = runner.load_scenario(_write(tmp_path, _minimal().format(d="data")))
+    assert "order" not in _minimal() and s.order == "sequential"
+    assert runner.build_inputs(s).params.order == FlowParams(4.0).order
+    text = _minimal(flow='n = 3.0\norder = "sweep"').format(d="data")
+    s = runner.load_scenario(_write(tmp_path, text))
     assert s.order == "sweep"
     assert runner.build_inputs(s).params.order == "sweep"
-    text = _minimal(flow='n = 3.0\norder = "sequential"').format(d="data")
-    s = runner.load_scenario(_write(tmp_path, text))
-    assert s.order == "sequential"
-    assert runner.build_inputs(s).params.order == "sequential"
     bad = _minimal(flow='n = 3.0\norder = "parallel"').format(d="data")
     with pytest.raises(runner.ScenarioError, match=r"flow\.order.*parallel"):
         runner.load_scenario(_write(tmp_path, bad))
 
 
-# --- the sequential JAX kernel passes the exact tests unchanged ---------------
+# --- the sweep order passes the exact tests unchanged, on both kernels -------
 
 
-@pytest.fixture(params=["jax", "native"])
-def sequential(request, monkeypatch):
-    """``flow.FlowParams`` defaults to the sequential order (the tests of
-    test_flow_rule / test_flow_simulate build their parameters through it), on each
-    backend (the native kernel's sequential order has its own code path, so it gets
-    the exact tests too; test_flow_native runs them on its default, sweep)."""
-    seq = functools.partial(FlowParams, order="sequential")
-    monkeypatch.setattr(flow, "FlowParams", seq)
-    assert flow.FlowParams(4.0).order == "sequential"
-    if request.param == "native":
+def _patch(monkeypatch, backend, order):
+    """``flow.FlowParams`` defaults to ``order`` (the tests of test_flow_rule /
+    test_flow_simulate build their parameters through it) and the drivers run
+    ``backend``."""
+    monkeypatch.setattr(flow, "FlowParams", functools.partial(FlowParams, order=order))
+    assert flow.FlowParams(4.0).order == order
+    if backend == "native":
         if not flow.native_available():
             pytest.skip("the native flow kernel was not built")
         for name in ("run_period", "simulate", "simulate_ensemble", "simulate_scan"):
             f = getattr(flow, name)
             monkeypatch.setattr(flow, name, functools.partial(f, backend="native"))
-    return request.param
+    return backend
+
+
+@pytest.fixture(params=["jax", "native"])
+def sweep(request, monkeypatch):
+    """The sweep order on each backend (test_flow_rule / test_flow_simulate run the
+    exact tests on the JAX kernel's default, sequential order, test_flow_native on
+    the native kernel's)."""
+    return _patch(monkeypatch, request.param, "sweep")
+
+
+@pytest.fixture(params=["jax", "native"])
+def sequential(request, monkeypatch):
+    """The sequential order on each backend, for the tests of that order's own
+    machinery (it is the default: this only names it)."""
+    return _patch(monkeypatch, request.param, "sequential")
+
+
+@pytest.fixture(
+    params=[(b, o) for b in ("jax", "native") for o in ("sequential", "sweep")],
+    ids=lambda bo: "-".join(bo),
+)
+def pair(request, monkeypatch):
+    """Every backend x order pair."""
+    return _patch(monkeypatch, *request.param)
 
 
 @pytest.mark.parametrize("n", [0.0, 2.0, 4.0])
-def test_sequential_top_offset_is_h_fold_convolution(sequential, n):
+def test_sweep_top_offset_is_h_fold_convolution(sweep, n):
     rule.test_top_offset_is_h_fold_convolution(n)
 
 
-def test_sequential_two_material_one_step_probabilities(sequential):
+def test_sweep_two_material_one_step_probabilities(sweep):
     rule.test_two_material_one_step_probabilities()
 
 
 @pytest.mark.slow  # ~10 s; the H-fold convolution above checks the same law
-def test_sequential_lateral_variance_and_sqrt_height(sequential):
+def test_sweep_lateral_variance_and_sqrt_height(sweep):
     rule.test_lateral_variance_and_sqrt_height_scaling()
 
 
-def test_sequential_threshold_blocks_and_releases(sequential):
+def test_sweep_threshold_blocks_and_releases(sweep):
     rule.test_threshold_blocks_and_releases()
 
 
-def test_sequential_air_gap_and_subsidence(sequential):
+def test_sweep_air_gap_and_subsidence(sweep):
     rule.test_air_gap_under_solid_rock_and_subsidence_under_air()
 
 
-def test_sequential_no_preferential_flow_when_m_is_zero(sequential):
+def test_sweep_no_preferential_flow_when_m_is_zero(sweep):
     rule.test_no_preferential_flow_when_m_is_zero()
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_sequential_exact_conservation(sequential, seed):
+def test_sweep_exact_conservation(sweep, seed):
     sim.test_exact_conservation_random_models_and_schedules(seed)
 
 
-def test_sequential_determinism_and_key_dependence(sequential):
+def test_sweep_determinism_and_key_dependence(sweep):
     sim.test_determinism_and_key_dependence()
 
 
-def test_sequential_checkpoint_resume_is_identical(sequential, tmp_path):
+def test_sweep_checkpoint_resume_is_identical(sweep, tmp_path):
     sim.test_checkpoint_resume_is_identical(tmp_path)
 
 
-def test_sequential_vmap_matches_single_runs_and_scan(sequential):
+def test_sweep_vmap_matches_single_runs_and_scan(sweep):
     sim.test_vmap_replicates_match_single_runs_and_scan()
 
 
 @pytest.mark.slow  # bookkeeping shared with the sweep kernel (_finish, outputs)
-def test_sequential_exhausted_and_derived_outputs(sequential):
+def test_sweep_exhausted_and_derived_outputs(sweep):
     sim.test_exhausted_drawpoint_is_reported()
     sim.test_derived_outputs()
 
 
 @pytest.mark.parametrize(("m", "one_d50"), [(0.0, False), (0.7, False), (0.7, True)])
-def test_sequential_score_matches_the_chosen_path(sequential, monkeypatch, m, one_d50):
+def test_score_matches_the_chosen_path(pair, monkeypatch, m, one_d50):
     """The score sum of d/dn, d/dm log p(chosen) over a lone void's path, recomputed
-    in numpy from the grids (the native kernel's test, run on each backend)."""
+    in numpy from the grids (the native kernel's test, run on each backend and
+    order)."""
     import test_flow_native as nat
 
     run = flow.run_period
 
     def run_on(*a, backend=None, **k):
-        return run(*a, backend=sequential, **k)
+        return run(*a, backend=pair, **k)
 
     monkeypatch.setattr(flow, "run_period", run_on)
     nat.test_score_matches_the_chosen_path(m, one_d50)
-
-
-def test_sequential_expected_grad_one_choice_by_hand(sequential):
-    if sequential == "native":
-        pytest.skip("flow.expected_grad by hand: the JAX kernel's test")
-    import test_flow_grad as grad
-
-    grad.test_dE_dn_dm_one_choice_by_hand("jax")
 
 
 @pytest.mark.parametrize("m", [0.0, 1.0])
@@ -382,7 +421,8 @@ def test_sequential_granular_bitmap_tracks_the_grid(threshold, m):
     updates in two bits. After periods with walls, surface air, gaps and waiting
     voids, the bitmap it carried is the bitmap of the grid it made, bit for bit."""
     bm, dps, sched = sim._random_model(5)
-    p = FlowParams(3.0, m, threshold=threshold, order="sequential")
+    # with the score: the bitmap is made for every threshold (see the end)
+    p = FlowParams(3.0, m, threshold=threshold, order="sequential", score=True)
     st = flow.init_state(bm, dps, log_capacity=4000)
     key = jax.random.key(1)
 
@@ -420,7 +460,7 @@ def test_sequential_no_grid_sized_copies_in_the_loop():
     st = flow.init_state(bm, dps, log_capacity=100)
     size = st.geometry.size
     for thr in (1, 2):
-        p = FlowParams(4.0, 1.0, thr, order="sequential")
+        p = FlowParams(4.0, 1.0, thr, order="sequential", score=True)
         txt = (
             jax.jit(lambda s, t, k, p=p: flow.run_period(s, t, p, key=k))
             .lower(st, jnp.ones(2, st.parcel_density.dtype), jax.random.key(0))
@@ -479,8 +519,8 @@ def test_sequential_jax_equals_native_move_for_move(threshold):
     if threshold == 2:
         # the voids wait for each other here, and the sweep order differs
         sw, hs = flow.simulate(
-            bm, dps, sched, FlowParams(60.0, 0.0, 2), key=jax.random.key(0),
-            progress=False,
+            bm, dps, sched, FlowParams(60.0, 0.0, 2, order="sweep"),
+            key=jax.random.key(0), progress=False,
         )  # fmt: skip
         assert not np.array_equal(np.asarray(hs.moves), np.asarray(ha.moves))
 

@@ -8,7 +8,8 @@ is left as it was. Checked for both processing orders on both backends, with the
 JAX sequential kernel's two paths (m = 0 with threshold 1; m > 0 with threshold
 2) and the native sequential kernel's three (m > 0; m = 0, which without the score
 reads only each move's proposed cell, with one d50 and with several, thresholds 1
-and 2). ``expected_grad`` refuses parameters without the score.
+and 2). ``score=False`` is the default; ``expected_grad`` switches the score on for
+parameters without it, and gives what it gives for the same parameters with it.
 """
 
 import equinox as eqx
@@ -41,8 +42,9 @@ CASES = [
 def test_score_false_is_the_same_trajectory(order, backend, m, threshold, one_d50):
     bm, dps, sched = sim._random_model(2, one_d50=one_d50)
     kw = dict(key=jax.random.key(4), progress=False, backend=backend)
-    on = FlowParams(3.0, m, threshold, order=order)
-    off = FlowParams(3.0, m, threshold, order=order, score=False)
+    on = FlowParams(3.0, m, threshold, order=order, score=True)
+    off = FlowParams(3.0, m, threshold, order=order)  # the default: no score
+    assert off.score is False
     a_st, a_h = flow.simulate(bm, dps, sched, on, **kw)
     b_st, b_h = flow.simulate(bm, dps, sched, off, **kw)
     assert int(np.asarray(a_h.moves).sum()) > 0
@@ -70,11 +72,18 @@ def test_score_option_is_validated_static_and_survives_rebuilds():
     assert eqx.combine(arr, static).score is False
 
 
-def test_expected_grad_refuses_parameters_without_the_score():
+def test_expected_grad_switches_the_score_on():
+    """Default parameters (no score) give the estimate of the same parameters with
+    the score, exactly (the same keys, the same runs), and a nonzero d/dn: the
+    score was accumulated, not left at 0."""
     bm, dps, sched = sim._random_model(0)
-    p = FlowParams(3.0, 0.5, score=False)
-    with pytest.raises(ValueError, match=r"FlowParams.score=False.*score=True"):
-        flow.expected_grad(
-            lambda st, h: jnp.sum(h.tonnes), p, jax.random.split(jax.random.key(0), 2),
-            bm, dps, sched,
-        )  # fmt: skip
+    keys = jax.random.split(jax.random.key(0), 4)
+    loss = lambda st, h: jnp.sum(h.tonnes_by_material[:, :, 0])  # noqa: E731
+    off = FlowParams(3.0, 0.5)
+    assert off.score is False and flow.with_score(off).score is True
+    assert flow.with_score(off).order == off.order == "sequential"
+    a = flow.expected_grad(loss, off, keys, bm, dps, sched)
+    b = flow.expected_grad(loss, FlowParams(3.0, 0.5, score=True), keys, bm, dps, sched)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert float(a[1].n) != 0.0 and float(a[2].n) > 0.0
