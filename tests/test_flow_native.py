@@ -8,9 +8,10 @@ are run *unchanged* with the native kernel: a fixture swaps ``flow.run_period``,
 ``flow.simulate``, ``flow.simulate_ensemble`` and ``flow.simulate_scan`` for their
 ``backend="native"`` versions. They run the default order, sequential;
 tests/test_flow_order.py runs them in the sweep order on both kernels. Their
-references are independent of both kernels (numpy convolutions, Eq. 4 by hand, counting). Added here: agreement in
-distribution between the backends (two-sample tests), mixing backends mid-run,
-float32, and the failure modes (no compiler, bad backend name).
+references are independent of both kernels (numpy convolutions, Eq. 4 by hand,
+counting). Added here: agreement in distribution between the backends (two-sample
+tests), mixing backends mid-run, float32, and the failure modes (no compiler, bad
+backend name).
 
 Skipped, not failed, where the prebuilt module is missing (a build without a C++
 compiler).
