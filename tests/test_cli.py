@@ -137,7 +137,12 @@ def test_summary_hashes_files_and_fields(single_run):
     sc_dir, out = single_run
     s = json.loads((out / runner.SUMMARY).read_text())
     assert s["complete"] is True and s["replicates"] == 1 and s["seed"] == 7
-    assert s["parameters"] == {"n": 4.0, "m": 0.4, "threshold": 1, "order": "sweep"}
+    assert s["parameters"] == {
+        "n": 4.0,
+        "m": 0.4,
+        "threshold": 1,
+        "order": "sequential",
+    }
     for role, fname in [("scenario", "demo.toml"), ("block_model", "blocks.csv"),
                         ("schedule", "schedule.csv")]:  # fmt: skip
         digest = hashlib.sha256((sc_dir / fname).read_bytes()).hexdigest()

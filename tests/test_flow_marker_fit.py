@@ -1,8 +1,11 @@
 """Fit of n to a marker trial on a synthetic mine whose markers were produced by the
-model itself with a known n (= 4).
+model itself with a known n (= 4), in the default (sequential) order.
 
-Needs ``jaxcave.flow.expected_grad`` (the flow's score-function gradient estimator,
-built with the flow calibration); skipped where it is not installed.
+The fit's Newton steps take E[S] and dE[S]/dn from ``flow.expected_grad`` (which
+switches the score on for its runs). The check can fail: the fitted n must lie
+within 2 of its own standard errors of the truth, with a standard error below 1.5
+(so a fit stuck at its start n0 = 2, or run off to the bounds, fails), and the fit
+must have converged at threshold 1.
 """
 
 import jax
@@ -12,15 +15,11 @@ import pytest
 from jaxcave import flow
 from jaxcave.flow import _marker_fit as F, _markers as M
 
-needs_estimator = pytest.mark.skipif(
-    not hasattr(flow, "expected_grad"),
-    reason="needs jaxcave.flow.expected_grad (the flow's gradient estimator)",
-)
+#: the native kernel where it is built (the same law, tests/test_flow_order.py)
+BACKEND = "native" if flow.native_available() else "jax"
 
 
-@needs_estimator
-@pytest.mark.slow
-def test_fit_recovers_the_known_n_within_its_standard_error():
+def _trial():
     nx, ny, nz = 9, 5, 12
     bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cell_size=1.0)
     dps = flow.Drawpoints(["a", "b"], [(2, 2, 0), (6, 2, 0)])
@@ -30,26 +29,20 @@ def test_fit_recovers_the_known_n_within_its_standard_error():
     truth, _ = flow.simulate(
         bm, dps, sched, flow.FlowParams(4.0), key=jax.random.key(100), progress=False
     )
-    obs = M.synthetic_recoveries(truth, cid)
+    return bm, dps, sched, cid, M.synthetic_recoveries(truth, cid)
+
+
+@pytest.mark.skipif(
+    BACKEND == "jax", reason="~minutes on the JAX kernel; the native kernel runs it"
+)
+def test_fit_recovers_the_known_n_within_its_standard_error():
+    bm, dps, sched, cid, obs = _trial()
     fit = F.fit_recoveries(
-        bm, dps, sched, cid, obs, keys=jax.random.split(jax.random.key(7), 64), n0=2.0
-    )
+        bm, dps, sched, cid, obs, keys=jax.random.split(jax.random.key(7), 64),
+        n0=2.0, backend=BACKEND,
+    )  # fmt: skip
     assert np.isfinite(fit.n_se) and fit.n_se < 1.5  # informative, not vacuous
     assert abs(fit.n - 4.0) < 2 * fit.n_se, (fit.n, fit.n_se)
     assert fit.converged and fit.threshold == 1
-
-
-@pytest.mark.skipif(hasattr(flow, "expected_grad"), reason="the estimator is installed")
-def test_without_the_estimator_the_fit_says_so():
-    bm = flow.BlockModel(np.zeros((3, 3, 4), int), 2000.0, 0.3)
-    dps = flow.Drawpoints(["a"], [(1, 1, 0)])
-    obs = M._Observed(np.zeros(1, bool), np.full(1, -1), np.full(1, np.nan))
-    with pytest.raises(ImportError, match="expected_grad"):
-        F.fit_recoveries(
-            bm,
-            dps,
-            np.ones((1, 1)),
-            [5],
-            obs,
-            keys=jax.random.split(jax.random.key(0), 2),
-        )
+    # the fit moved from its start, by Newton steps on a falling E[S]
+    assert len(fit.history) >= 2 and all(h[3] < 0 for h in fit.history)

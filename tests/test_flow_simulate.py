@@ -206,7 +206,8 @@ def test_no_grid_sized_copies_in_the_hot_loop(threshold):
     bm = flow.BlockModel(np.zeros((nx, ny, nz), np.int32), 2700.0, 1.0)
     dps = flow.Drawpoints(["a", "b"], [(3, 5, 0), [(8, 5, 0), (9, 5, 0)]])
     st = flow.init_state(bm, dps, log_capacity=100)
-    p = flow.FlowParams(4.0, 1.0, threshold)
+    # the sweep kernel's loop (the sequential kernel's: tests/test_flow_order.py)
+    p = flow.FlowParams(4.0, 1.0, threshold, order="sweep")
     dt = st.parcel_density.dtype
     txt = (
         jax.jit(lambda s, t, k: flow.run_period(s, t, p, key=k))
