@@ -15,7 +15,9 @@ def test_kinematic_width_in_d50_units():
 
 def test_threshold_two_grows_the_imz_gradually_and_threshold_one_does_not():
     keys = jax.random.split(jax.random.key(0), 3)
-    rd2 = sc.isolated_draw_readings(flow.FlowParams(6.0, 0.0, 2), keys, (0.35, 1.4))
+    # with the score (the fit's runs ask for it; the default runs skip it)
+    p2 = flow.FlowParams(6.0, 0.0, 2, score=True)
+    rd2 = sc.isolated_draw_readings(p2, keys, (0.35, 1.4))
     np.testing.assert_allclose(rd2.drawn_kg, [[0.35, 1.4]] * 3, atol=0.012)
     assert np.all(rd2.height[:, 0] < 1.0)  # not the full 2.5 m at once
     assert np.all(rd2.height[:, 1] > rd2.height[:, 0])
@@ -25,6 +27,7 @@ def test_threshold_two_grows_the_imz_gradually_and_threshold_one_does_not():
     res, names, idx = residuals(rd2, fit_kg=(0.35, 1.4))
     assert res.shape == (3, 2) and names[0].startswith("w - kinematic")
     assert rd2.score.shape == (3, 2, 2)
+    assert np.all(rd2.score[..., 0] != 0)  # accumulated: the voids had choices
     np.testing.assert_allclose(rd2.score[..., 1], 0.0, atol=1e-9)  # uniform d50
 
 
