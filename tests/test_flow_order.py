@@ -103,6 +103,7 @@ def test_order_survives_transformations_and_rebuilds():
     assert FlowParams(**sc.CALIBRATED_FLOW).order == "sequential"
 
 
+@pytest.mark.slow  # 530 s on the 2-core machine at load ~25 (8 helpers at once)
 def test_fits_run_the_order_they_are_given():
     """The fits build FlowParams from scalars and an ``order``: the first step of
     each (its ensemble mean at n0) equals a direct ensemble run in that order with
