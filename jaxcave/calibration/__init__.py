@@ -1,8 +1,10 @@
 """Fitting parameter pytrees to data by gradients, with constraint transforms."""
 
 from ._fit import (
+    PENALTY_FACTOR as PENALTY_FACTOR,
     ConvergenceWarning as ConvergenceWarning,
     FitResult as FitResult,
+    InvalidFitError as InvalidFitError,
     common_random_normals as common_random_normals,
     least_squares as least_squares,
     minimise as minimise,

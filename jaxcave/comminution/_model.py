@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from .._validate import check
+from .._validate import check, jit_checks_enabled
 from ._breakage import AbstractBreakage, NonNormalizedBreakage
 from ._plug_flow import AbstractPlugFlowSolver, Expm, pan_as_sink, rate_matrix
 from ._psd import PSD, _is_concrete, check_fractions, check_sizes
@@ -106,13 +106,17 @@ class BCCM(eqx.Module):
         sigma_v_MPa = jnp.asarray(sigma_v_MPa, dtype)
         tau_day = jnp.asarray(tau_day, dtype)
         m = _fractions_jit(
-            self, feed.sizes, feed.fractions, sigma_v_MPa, tau_day, solver
-        )
+            self, feed.sizes, feed.fractions, sigma_v_MPa, tau_day, solver,
+            jit_checks_enabled(),
+        )  # fmt: skip
         return PSD(feed.sizes, m)
 
 
 @eqx.filter_jit
-def _fractions_jit(model, sizes, feed_fractions, sigma_v_MPa, tau_day, solver):
+def _fractions_jit(model, sizes, feed_fractions, sigma_v_MPa, tau_day, solver, checks):
+    # ``checks`` (static) keys the compiled function on the check switch: a trace
+    # made with the checks on is not reused inside a fit, which traces without
+    del checks
     return model.fractions(sizes, feed_fractions, sigma_v_MPa, tau_day, solver)
 
 

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike
 
+from jaxcave._validate import is_concrete
 from jaxcave.calibration import FitResult, Positive, least_squares, transforms_like
 
 from ._plug_flow import AbstractPlugFlowSolver, Expm
@@ -70,12 +71,29 @@ class R50Model(eqx.Module):
     """``R50 = alpha (sigma_v / UCS)^beta`` (thesis General conclusions).
 
     Attributes:
-        alpha: mm of d50 lost per m of travel at ``sigma_v = UCS`` (mm/m), > 0.
-        beta: dimensionless exponent.
+        alpha: mm of d50 lost per m of travel at ``sigma_v = UCS`` (mm/m), finite
+            and > 0 (a non-positive alpha would grow d50 with travel, or stop
+            breakage altogether).
+        beta: dimensionless exponent, finite and >= 0 (a negative beta would
+            break less under more stress; 0: stress-independent breakage).
+
+    Concrete values are checked when the model is built (``ValueError`` naming
+    the field and value); traced ones (inside a fit) are not.
     """
 
     alpha: ArrayLike
     beta: ArrayLike
+
+    def __check_init__(self):
+        for name, ok, expected in (
+            ("alpha", lambda v: v > 0, "a finite value > 0 (mm/m)"),
+            ("beta", lambda v: v >= 0, "a finite value >= 0 (dimensionless)"),
+        ):
+            v = getattr(self, name)
+            if is_concrete(v):
+                a = np.asarray(v, dtype=float)
+                if not np.all(np.isfinite(a) & ok(a)):
+                    raise ValueError(f"R50Model.{name}={v!r}: expected {expected}")
 
     def r50(self, sigma_v_Pa: ArrayLike, ucs_MPa: ArrayLike) -> Array:
         """Reduction ratio R50 in mm of d50 per m travelled.

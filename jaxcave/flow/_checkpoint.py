@@ -187,8 +187,9 @@ def check_state(state: FlowState, like: FlowState) -> None:
     rock; every parcel at most once in grid and extraction log together; the log
     (``log_count``, drawpoints, periods before ``period`` and in order, unused
     entries -1) against ``emit_count``; voids in flight on distinct void cells,
-    one per void cell; every float finite, distances >= 0, the d50 of the parcels
-    in the grid > 0; the drawpoints' cells and the parcels' materials those of
+    one per void cell; every float finite (the parcels' d50 and attributes NaN
+    only where ``like`` has NaN), distances >= 0, the d50 of the parcels in the
+    grid > 0; the drawpoints' cells and the parcels' materials those of
     ``like``. When ``like`` is at period 0 (an initial state), every parcel of
     ``like`` must be in the grid or the log (parcels leave only through a
     drawpoint) and solid rock cannot appear where ``like`` has none.
@@ -216,6 +217,12 @@ def _check_one(s: FlowState, w: FlowState) -> None:
             raise ValueError(f"state {f}: not finite")
     if np.any(s.parcel_distance < 0):
         raise ValueError("state parcel_distance: negative")
+    # the parcels' d50 and attributes: NaN only where `like` has it (a block
+    # without a value), never infinite
+    for f in ("parcel_d50", "parcel_attributes"):
+        a, b = getattr(s, f), getattr(w, f)
+        if np.any(np.isinf(a)) or np.any(np.isnan(a) & ~np.isnan(b)):
+            raise ValueError(f"state {f}: not finite")
     for f in ("dp_cells", "parcel_material"):
         if not np.array_equal(getattr(s, f), getattr(w, f)):
             raise ValueError(f"state {f}: not those of `like` (another problem?)")

@@ -22,6 +22,21 @@ __all__ = ["BlockModel", "Drawpoints", "FlowParams", "ORDERS", "make_schedule"]
 ORDERS = ("sweep", "sequential")
 
 
+#: Largest n of Eq. 4 accepted (thesis 2.5.1: 3-10 on 2 m cells). At n = 100 a
+#: diagonal neighbour weighs sqrt(2)^-100 = 9e-16 of the cell straight above: the
+#: rule is vertical flow to double precision, and a larger n changes nothing but
+#: hides a unit or typing mistake.
+MAX_N = 100.0
+#: Largest m of Eq. 4 accepted (the thesis tests 0-10 and sees no change above
+#: about 3). At m = 50 a d50 ratio of 2 already weighs 2^50 = 1e15, and d50^-m
+#: stays finite in double precision for every d50 >= 1 mm.
+MAX_M = 50.0
+_BOUND_WHY = {
+    "n": f"above {MAX_N:g} the rule is vertical flow to double precision",
+    "m": f"above {MAX_M:g} the d50 term is all-or-nothing and d50^-m overflows",
+}
+
+
 def _float_dtype():
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
 
@@ -30,8 +45,10 @@ class FlowParams(eqx.Module):
     """Parameters of the transition rule (Paper 5, Eq. 4 and Eqs. 2-3).
 
     Args:
-        n: distance exponent of Eq. 4 (>= 0; 3-10 for 2 m cells, thesis 2.5.1).
-        m: d50 exponent of Eq. 4 (>= 0; m = 0 switches the migration logic off).
+        n: distance exponent of Eq. 4 (0 <= n <= :data:`MAX_N` = 100; 3-10 for
+            2 m cells, thesis 2.5.1).
+        m: d50 exponent of Eq. 4 (0 <= m <= :data:`MAX_M` = 50; m = 0 switches
+            the migration logic off).
         threshold: minimum number of voids in the 3x3x2 neighbourhood of a void
             (itself included, Eq. 2) for it to move (Eq. 3). Static integer >= 1.
         order: the processing order of the voids of a period, a model choice
@@ -72,13 +89,15 @@ class FlowParams(eqx.Module):
         self.score = bool(score) if isinstance(score, np.bool_) else score
 
     def __check_init__(self):
-        for name in ("n", "m"):
+        for name, top in (("n", MAX_N), ("m", MAX_M)):
             v = getattr(self, name)
             if _concrete(v):
                 a = np.asarray(v)
-                if not np.all(np.isfinite(a)) or np.any(a < 0):
+                if not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > top):
+                    shown = a.item() if a.size == 1 else a
                     raise ValueError(
-                        f"FlowParams.{name}={a!r}: expected a finite value >= 0"
+                        f"FlowParams.{name}={shown!r}: expected a finite value in "
+                        f"[0, {top:g}] ({_BOUND_WHY[name]})"
                     )
         if self.threshold < 1 or self.threshold > 18:
             raise ValueError(

@@ -74,6 +74,18 @@ SIZE_ALIASES: dict[str, tuple[str, ...]] = {
     "size_y": ("yinc", "dy", "ysize", "size_y", "y_size", "ylen"),
     "size_z": ("zinc", "dz", "zsize", "size_z", "z_size", "zlen"),
 }
+# The most cells a block model's bounding box may hold: 2^30 (about 1.07e9), i.e.
+# 8.6 GB for each float64 attribute of the box. The full El Salvador grid of the
+# thesis is 145 x 205 x 400 = 1.2e7 cells; a box far larger is almost always one
+# block with a wrong coordinate (a missing decimal point, another datum), and the
+# arrays would not fit in memory anyway. Checked before any box-sized allocation.
+MAX_BOX_CELLS = 2**30
+# The largest magnitude of a numeric attribute (grade, UCS, price, id ...): no
+# block property comes near 1e20, and below it the flow's tonnage-weighted sums
+# (tonnes x value over every cell drawn; under 1e15 t in any model) stay below
+# 1e35, finite in float32 (3.4e38) as in float64. A larger value is a damaged or
+# mistyped cell, and would make report cells inf.
+MAX_ATTRIBUTE_ABS = 1e20
 # The absent-value sentinels of planning packages (MassFlow and GEMS write -99,
 # Datamine and Vulcan exports often -999); empty cells and NaN are missing too.
 MISSING_VALUES = (-99.0, -999.0)
@@ -368,6 +380,7 @@ def read_block_model_csv(
             table, found, axes, coords, cell_size, note, full
         )
     shape = tuple(int(k.max()) + 1 for k in index)
+    _check_box(table, found, axes, index, shape, h)
     flat = np.ravel_multi_index(tuple(index), shape)
     n_cells = int(np.prod(shape))
     if sizes is None:
@@ -435,6 +448,7 @@ def read_block_model_csv(
             if absent.any():
                 missing[name] = int(absent.sum())
                 values = np.where(absent, np.nan, values)
+            _check_magnitude(table, j, values)
             grid = _weighted_mean(flat, values, weight, n_cells, counts)
         attributes[name] = _freeze(grid, shape)
     if not present.all() or sizes is not None:
@@ -454,6 +468,48 @@ def read_block_model_csv(
         n_subblocked=0 if sizes is None else int((counts > 1).sum()),
         coverage=None if sizes is None else _freeze(covered, shape),
         bearing_deg=float(bearing_deg),
+    )
+
+
+def _check_magnitude(table, column: int, values: np.ndarray) -> None:
+    """Refuse a numeric attribute beyond :data:`MAX_ATTRIBUTE_ABS` (NaN: missing)."""
+    with np.errstate(invalid="ignore"):
+        big = np.flatnonzero(np.abs(values) > MAX_ATTRIBUTE_ABS)
+    if big.size:
+        row = int(big[0])
+        raise table.error(
+            row,
+            column,
+            f"magnitude above {MAX_ATTRIBUTE_ABS:g}: no block attribute is that "
+            "large (a damaged or mistyped cell?), and tonnage-weighted means of it "
+            "would overflow",
+            table.rows[row][column],
+        )
+
+
+def _check_box(table, found, axes, index, shape, h) -> None:
+    """Refuse a bounding box of more than :data:`MAX_BOX_CELLS` cells, naming the
+    block farthest from the others (before anything box-sized is allocated)."""
+    total = 1
+    for n in shape:
+        total *= int(n)  # Python ints: no overflow however far the block is
+    if total <= MAX_BOX_CELLS:
+        return
+    # the block farthest (in cells) from the median block along the longest axis
+    a = int(np.argmax(shape))
+    k = index[a]
+    row = int(np.argmax(np.abs(k - np.median(k))))
+    xyz = ", ".join(table.rows[row][found[b]] for b in axes)
+    extent = " x ".join(str(int(n)) for n in shape)
+    raise InputError(
+        table.path,
+        f"the blocks span a box of {extent} = {total:.3g} cells of {h:g} m, more "
+        f"than the {MAX_BOX_CELLS:.3g} jaxcave can hold; the block farthest from "
+        f"the others along {table.header[found[axes[a]]]} is this one (a wrong "
+        "coordinate?)",
+        line=table.lines[row],
+        column="/".join(table.header[found[b]] for b in axes),
+        value=xyz,
     )
 
 

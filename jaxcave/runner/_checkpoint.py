@@ -362,11 +362,14 @@ def check_flow_states(states, history, initial, periods_done: int, *,
     unbatched :func:`jaxcave.flow.init_state`) can reach after ``periods_done``
     periods.
 
-    Checks: every shape and dtype; ``period``; grid codes and ranges; solid rock
-    unchanged; parcel conservation (each marker at most once in grid and log
-    together, and together exactly the parcels of ``initial``); the log's
-    drawpoints and periods and its counts per drawpoint against ``emit_count``
-    and the history; voids in flight on VOID cells; every float finite; with
+    Checks: every shape and dtype (the history's whole shape, per-period axes
+    included); ``period``; grid codes and ranges; solid rock unchanged; parcel
+    conservation (each marker at most once in grid and log together, and
+    together exactly the parcels of ``initial``); the log's drawpoints and
+    periods and its counts per drawpoint against ``emit_count`` and the history;
+    voids in flight on VOID cells; every float leaf of state and history finite
+    (the score included; NaN only where ``initial`` has it, and in the history's
+    d50 and attribute means only where no cell was drawn); with
     ``parcels_fixed`` (flow-only runs), the parcels' properties unchanged.
     """
     names = [f for f in type(initial).__dataclass_fields__ if f != "geometry"]
@@ -385,23 +388,19 @@ def check_flow_states(states, history, initial, periods_done: int, *,
     markers0 = np.sort(g0[g0 >= 0])
     N = np.asarray(initial.parcel_material).shape[0]
     D, L = geo.n_drawpoints, geo.log_capacity
-    for f in ("tonnes", "tonnes_by_material", "cells", "owed"):
-        h = np.asarray(getattr(history, f))
-        if h.shape[:2] != (lead, periods_done):
-            raise ValueError(
-                f"history {f}: shape {h.shape}, expected ({lead}, {periods_done}, ...)"
-            )
-        if h.dtype.kind == "f" and not np.all(np.isfinite(h)):
-            raise ValueError(f"history {f}: not finite")
-    if np.any(np.asarray(history.tonnes) < 0) or np.any(np.asarray(history.cells) < 0):
-        raise ValueError("history: negative tonnes or cells")
+    _check_history(history, initial, lead, periods_done)
     for r in range(lead):
         s = jax.tree.map(np.asarray, replicate(states, r))
         where = f"replicate {r}: " if lead > 1 else ""
         if int(s.period) != periods_done:
             raise ValueError(f"{where}period {int(s.period)}, expected {periods_done}")
-        for f in ("parcel_density", "parcel_distance", "owed", "ref_tonnes"):
+        for f in ("parcel_density", "parcel_distance", "owed", "ref_tonnes", "score"):
             if not np.all(np.isfinite(getattr(s, f))):
+                raise ValueError(f"{where}state {f}: not finite")
+        # NaN only where the block model has it (a parcel without a value)
+        for f in ("parcel_d50", "parcel_attributes"):
+            a, w = getattr(s, f), np.asarray(getattr(initial, f))
+            if np.any(np.isinf(a)) or np.any(np.isnan(a) & ~np.isnan(w)):
                 raise ValueError(f"{where}state {f}: not finite")
         if np.any(s.parcel_distance < 0):
             raise ValueError(f"{where}state parcel_distance: negative")
@@ -448,6 +447,55 @@ def check_flow_states(states, history, initial, periods_done: int, *,
         d50 = s.parcel_d50[g[g >= 0]]
         if not np.all(np.isfinite(d50) & (d50 > 0)):
             raise ValueError(f"{where}state parcel_d50: not finite and > 0")
+
+
+def _check_history(history, initial, lead: int, periods_done: int) -> None:
+    """Every leaf of the per-period history: its whole shape ``(R, periods_done,
+    per-period shape)`` and dtype kind, its floats finite (a mean over the cells
+    drawn, d50 and the attributes, may be NaN only where the drawpoint drew no
+    cell that period, or for an attribute the block model lacks somewhere), and
+    counts and tonnes >= 0."""
+    geo = initial.geometry
+    D, M, A = geo.n_drawpoints, geo.n_materials, len(geo.attribute_names)
+    per_period = {
+        "tonnes": (D,), "tonnes_by_material": (D, M), "cells": (D,), "d50": (D,),
+        "attributes": (D, A), "owed": (D,), "exhausted": (D,), "sweeps": (),
+        "moves": (),
+    }  # fmt: skip
+    fields = list(type(history).__dataclass_fields__)
+    for f in fields:
+        h = np.asarray(getattr(history, f))
+        want = (lead, periods_done, *per_period.get(f, h.shape[2:]))
+        if h.shape != want:
+            raise ValueError(f"history {f}: shape {h.shape}, expected {want}")
+        if h.dtype.kind not in "biuf":
+            raise ValueError(f"history {f}: dtype {h.dtype}, expected numbers")
+    cells = np.asarray(history.cells)
+    drew = cells > 0
+    # attributes some parcel lacks (NaN in the block model) may average to NaN
+    lacking = np.any(np.isnan(np.asarray(initial.parcel_attributes)), axis=1)
+    for f in fields:
+        h = np.asarray(getattr(history, f))
+        if h.dtype.kind != "f":
+            continue
+        if f == "d50":
+            bad = np.isinf(h) | (np.isnan(h) & drew)
+        elif f == "attributes":
+            bad = np.isinf(h) | (np.isnan(h) & drew[..., None] & ~lacking)
+        else:
+            bad = ~np.isfinite(h)
+        if np.any(bad):
+            r, p, *rest = (int(i) for i in np.argwhere(bad)[0])
+            at = f" at drawpoint {rest[0]}" if rest else ""
+            raise ValueError(
+                f"history {f}: not finite (replicate {r}, period {p}{at}, "
+                f"{h[(r, p, *rest)]!r})"
+            )
+    for f in ("tonnes", "tonnes_by_material", "cells", "owed", "sweeps", "moves"):
+        if f in fields and np.any(np.asarray(getattr(history, f)) < 0):
+            raise ValueError(f"history {f}: negative")
+    if np.any(np.asarray(history.d50)[drew] <= 0):
+        raise ValueError("history d50: not > 0 where cells were drawn")
 
 
 # ---------------------------------------------------------------------------

@@ -34,7 +34,9 @@ class _Reader:
             raise self.error(f"{table}.{key}", "missing (required)")
         return default
 
-    def number(self, table, key, default=dataclasses.MISSING, *, lo=None, gt=None):
+    def number(
+        self, table, key, default=dataclasses.MISSING, *, lo=None, gt=None, hi=None
+    ):
         v = self.get(table, key, default)
         if v is None:
             return None
@@ -47,6 +49,8 @@ class _Reader:
             raise self.error(f, f"expected a number >= {lo}", v)
         if gt is not None and not v > gt:
             raise self.error(f, f"expected a number > {gt}", v)
+        if hi is not None and v > hi:
+            raise self.error(f, f"expected a number <= {hi:g}", v)
         return float(v)
 
     def integer(self, table, key, default=dataclasses.MISSING, *, lo=None, hi=None):

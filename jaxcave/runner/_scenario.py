@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from ..flow._model import MAX_M, MAX_N
 from ._cave_spec import CaveScenario, parse_cave
 from ._coupling_spec import CouplingSpec, parse_coupling
 from ._draw_control_spec import DrawControlSpec, parse_draw_control
@@ -305,8 +306,8 @@ def load_scenario(path: str | Path) -> Scenario:
         density_kg_m3=r.number("block_model", "density_kg_m3", None, gt=0.0),
         grades=r.strings("block_model", "grades", None),
         diluent=diluent,
-        n=r.number("flow", "n", lo=0.0),
-        m=r.number("flow", "m", 0.0, lo=0.0),
+        n=r.number("flow", "n", lo=0.0, hi=MAX_N),
+        m=r.number("flow", "m", 0.0, lo=0.0, hi=MAX_M),
         threshold=r.integer("flow", "threshold", 1, lo=1, hi=18),
         replicates=r.integer("run", "replicates", 1, lo=1, hi=100_000),
         seed=r.integer("run", "seed", 0, lo=0, hi=2**63 - 1),
