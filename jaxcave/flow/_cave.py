@@ -62,7 +62,10 @@ __all__ = [
     "cave_profile",
     "settle",
     "record_cave",
+    "cave_before_draw",
+    "cave_after_draw",
     "cave_period",
+    "prepare_cave",
     "parcel_balance",
     "drawpoint_air_gap",
     "cave_cells_check",
@@ -194,11 +197,15 @@ class CaveState(eqx.Module):
             period ``p``.
         has_parcel: ``(N,)`` bool: the block's parcel exists (granular at the start
             or caved since), so it is in the grid or in the extraction log.
+        solid: ``(N,)`` bool: blocks that never cave, whatever a cave shape or the
+            propagation rule says (a sparse model's absent blocks filled as solid
+            rock, ``absent_below = "rock"``).
     """
 
     excess: jax.Array
     caved_period: jax.Array
     has_parcel: jax.Array
+    solid: jax.Array
 
 
 class CaveRecord(eqx.Module):
@@ -229,16 +236,28 @@ class CaveRecord(eqx.Module):
     rill_settled: jax.Array
 
 
-def init_cave_state(state: FlowState) -> CaveState:
-    """The cave state of a fresh flow state: no allowance, the caved cells at 0."""
+def init_cave_state(state: FlowState, solid=None) -> CaveState:
+    """The cave state of a fresh flow state: no allowance, the caved cells at 0.
+
+    Args:
+        state: a fresh :class:`FlowState`.
+        solid: optional ``(nx, ny, nz)`` booleans: cells that never cave
+            (:class:`CaveState`); default none.
+    """
     c = _codes_ijk(state)
     dt = state.parcel_density.dtype
     N = c.size
     flat = c.reshape(-1)
+    never = (
+        jnp.zeros((N,), bool)
+        if solid is None
+        else jnp.asarray(np.asarray(solid, bool).reshape(-1))
+    )
     return CaveState(
         excess=jnp.zeros((N,), dt),
         caved_period=jnp.where(flat != ROCK, 0, -1).astype(jnp.int32),
         has_parcel=flat >= 0,
+        solid=never & (flat == ROCK),
     )
 
 
@@ -271,10 +290,21 @@ def _ids(state: FlowState) -> jax.Array:
 
 def _column_tops(c: jax.Array):
     """Per column: highest non-rock cell ``top`` (-1 none) and the start ``a`` of the
-    top non-rock segment (the cell above the highest rock cell below ``top``)."""
+    top non-rock segment (the cell above the highest rock cell below ``top``).
+
+    Air over the in-situ rock of a column (only air above its highest rock cell:
+    the sky over a sparse model's topography, or a column drawn empty above its
+    rock) is not part of the cave: the top segment is then the one under that
+    rock, whose cave back is the rock's bottom face. A column whose cave has
+    broken through to the air (a parcel or gap above its highest rock cell) keeps
+    its top segment: it has no cave back."""
     nz = c.shape[0]
     k = jnp.arange(nz, dtype=jnp.int32)[:, None, None]
-    nonrock = c != ROCK
+    rock = c == ROCK
+    high = jnp.max(jnp.where(rock, k, -1), axis=0)
+    above = k > high[None]
+    sky = (high >= 0) & jnp.all(jnp.where(above, c == AIR, True), axis=0)
+    nonrock = ~rock & ~(above & sky[None])
     top = jnp.max(jnp.where(nonrock, k, -1), axis=0)
     a = 1 + jnp.max(jnp.where(~nonrock & (k < top[None]), k, -1), axis=0)
     return top, a
@@ -303,8 +333,14 @@ def cave_to(
     """
     c = _codes(state)
     m = jnp.asarray(mask, bool).transpose(2, 1, 0)
-    new = m & (c == ROCK)
+    new = m & (c == ROCK) & ~_solid_codes(state, cave)
     return _cave_cells(state, cave, new, spec)
+
+
+def _solid_codes(state: FlowState, cave: CaveState) -> jax.Array:
+    """``cave.solid`` on the grid's (nz, ny, nx) layout."""
+    g = state.geometry
+    return cave.solid.reshape(g.nx, g.ny, g.nz).transpose(2, 1, 0)
 
 
 def _cave_cells(state, cave, new, spec):
@@ -320,6 +356,7 @@ def _cave_cells(state, cave, new, spec):
         excess=excess,
         caved_period=caved_period.astype(jnp.int32),
         has_parcel=cave.has_parcel | new_id,
+        solid=cave.solid,
     )
     return _with_codes(state, c), cave, jnp.sum(new, dtype=jnp.int32)
 
@@ -370,6 +407,7 @@ def propagate(
     p = state.period.astype(dt)
     steps = jnp.floor((p + 1) * r + 1e-9) - jnp.floor(p * r + 1e-9)
     ids = _ids(state)
+    solid = cave.solid  # by cell id
     swell = spec.swell_of(state.parcel_material)  # by marker = cell id
     new = jnp.zeros(c.shape, bool)
     active = has_back
@@ -385,6 +423,7 @@ def propagate(
             & (s < steps)
             & (k < nz)
             & (code == ROCK)
+            & ~solid[cid]
             & (gap * h > spec.propagation_limit_m)
             & (gap >= sw - 1e-9)
         )
@@ -661,6 +700,26 @@ def record_cave(state, cave, caved, fallen, rilled, settled) -> CaveRecord:
     )
 
 
+def cave_before_draw(state, cave, mask, spec):
+    """Steps 1-2 of a period (module docstring): cave growth to ``mask`` (None: no
+    surveyed shape), rule-driven propagation and free fall (pure; jit/vmap).
+
+    Returns ``(state, cave, cells caved, parcels fallen)``."""
+    n1 = jnp.zeros((), jnp.int32)
+    if mask is not None:
+        state, cave, n1 = cave_to(state, cave, mask, spec)
+    state, cave, n2 = propagate(state, cave, spec)
+    state, f1 = free_fall(state, period=state.period)
+    return state, cave, n1 + n2, f1
+
+
+def cave_after_draw(state, cave, spec, caved, fallen):
+    """Steps 4-5 of a period: free fall and rilling after the draw, and the
+    :class:`CaveRecord` (pure; jit/vmap). Returns ``(state, record)``."""
+    state, f2, rilled, ok = settle(state, spec)
+    return state, record_cave(state, cave, caved, fallen + f2, rilled, ok)
+
+
 def cave_period(
     state: FlowState,
     cave: CaveState,
@@ -674,23 +733,18 @@ def cave_period(
 ):
     """One period of a growing cave (pure; jit/vmap with ``backend="jax"``).
 
-    Cave growth to ``mask`` (None: no surveyed shape this period), rule-driven
-    propagation, free fall, the draw (:func:`jaxcave.flow.run_period`, same key
-    use), free fall and rilling, and the record (module docstring).
+    :func:`cave_before_draw`, the draw (:func:`jaxcave.flow.run_period`, same key
+    use) and :func:`cave_after_draw` (module docstring).
 
     Returns:
         ``(state, cave, PeriodRecord, CaveRecord)``.
     """
     from ._kernel import run_period
 
-    n1 = jnp.zeros((), jnp.int32)
-    if mask is not None:
-        state, cave, n1 = cave_to(state, cave, mask, spec)
-    state, cave, n2 = propagate(state, cave, spec)
-    state, f1 = free_fall(state, period=state.period)
+    state, cave, caved, fallen = cave_before_draw(state, cave, mask, spec)
     state, rec = run_period(state, tonnes, params, key=key, backend=backend)
-    state, f2, rilled, ok = settle(state, spec)
-    return state, cave, rec, record_cave(state, cave, n1 + n2, f1 + f2, rilled, ok)
+    state, crec = cave_after_draw(state, cave, spec, caved, fallen)
+    return state, cave, rec, crec
 
 
 def parcel_balance(state: FlowState, cave: CaveState) -> dict:
@@ -805,7 +859,18 @@ def _period_vmap(states, caves, mask, tonnes, params, spec, keys, backend):
     )(states, caves, keys)
 
 
-def _prepare(block_model, drawpoints, schedule, shapes, spec):
+def prepare_cave(block_model, drawpoints, schedule, spec, *, shapes=None,
+                 solid=None, fresh=True):  # fmt: skip
+    """Check a cave run's inputs and make its initial states.
+
+    The log capacity covers every cell that may join the flow (the shapes, and
+    with propagation every cell above a caved one), so a run in chunks makes its
+    states once from the whole schedule.
+
+    Returns:
+        ``(schedule (P, D), shapes or None, FlowState, CaveState)``; the states
+        are None with ``fresh=False``.
+    """
     from ._model import make_schedule
     from ._simulate import log_capacity_for
     from ._state import init_state
@@ -836,17 +901,27 @@ def _prepare(block_model, drawpoints, schedule, shapes, spec):
         lowest = np.where(cav.any(axis=2), np.argmax(cav, axis=2), nxyz[2])
         can |= k[None, None, :] >= lowest[..., None]
     can &= ~np.asarray(block_model.cave)
+    if solid is not None:
+        solid = np.asarray(solid, bool)
+        if solid.shape != nxyz:
+            raise ValueError(
+                f"solid: expected (nx, ny, nz) = {nxyz} booleans, got shape "
+                f"{solid.shape}"
+            )
+        can &= ~solid
     cave_cells_check(block_model, can)
     if spec.swell.shape[0] not in (1, block_model.n_materials):
         raise ValueError(
             f"CaveSpec.swell: {spec.swell.shape[0]} values for "
             f"{block_model.n_materials} materials; expected one or one per material"
         )
+    if not fresh:
+        return sched, shapes, None, None
     # the origin log must hold the cells that may join, too
     tmp = eqx.tree_at(lambda b: b.cave, block_model, jnp.asarray(gran | can))
     cap = log_capacity_for(tmp, sched)
     st0 = init_state(block_model, drawpoints, log_capacity=cap)
-    return sched, shapes, st0
+    return sched, shapes, st0, init_cave_state(st0, solid)
 
 
 def simulate_cave(
@@ -858,8 +933,10 @@ def simulate_cave(
     *,
     key: jax.Array,
     shapes=None,
+    solid=None,
     backend: str = "jax",
     progress: bool | None = None,
+    start: tuple[FlowState, CaveState] | None = None,
 ) -> CaveRun:
     """Run a draw schedule with the cave changing between periods.
 
@@ -870,19 +947,29 @@ def simulate_cave(
         key: the run's key, used by the draw exactly as in ``simulate``.
         shapes: optional ``(S, nx, ny, nz)`` booleans, S <= periods: the cave shape
             of period ``p < S`` (cells caved before its draw; cells never heal).
+        solid: optional ``(nx, ny, nz)`` booleans: cells that never cave
+            (:class:`CaveState`).
         backend: the draw's backend (``"jax"``, ``"native"``, ``"auto"``); the
             cave steps are the same JAX functions for every backend.
         progress: tqdm bar over periods.
+        start: continue from these states (a run in chunks: the states after the
+            earlier periods, made by :func:`prepare_cave` from the whole
+            schedule); ``schedule`` and ``shapes`` are then the remaining
+            periods'. The result equals the matching part of one run bit for bit.
 
     Returns:
-        A :class:`CaveRun`.
+        A :class:`CaveRun` (``initial``: the record of the state it started from).
     """
 
     from ._native import resolve_backend
 
     backend = resolve_backend(backend)
-    sched, shapes, st = _prepare(block_model, drawpoints, schedule, shapes, spec)
-    cv = init_cave_state(st)
+    sched, shapes, st, cv = prepare_cave(
+        block_model, drawpoints, schedule, spec, shapes=shapes, solid=solid,
+        fresh=start is None,
+    )  # fmt: skip
+    if start is not None:
+        st, cv = start
     initial = record_cave(st, cv, 0, 0, 0, True)
 
     def step(st, cv, mask, tonnes):
@@ -900,13 +987,16 @@ def simulate_cave_ensemble(
     *,
     keys: jax.Array,
     shapes=None,
+    solid=None,
     backend: str = "jax",
     progress: bool | None = None,
+    start: tuple[FlowState, CaveState] | None = None,
 ) -> CaveRun:
     """Replicates of :func:`simulate_cave`, one per key (vmapped per period; the
     native backend runs the replicates of a draw on its thread pool). Replicate
     ``r`` equals ``simulate_cave(..., key=keys[r])``. Results have a leading
-    replicate axis R (histories ``(R, P, ...)``)."""
+    replicate axis R (histories ``(R, P, ...)``); ``start``: batched states to
+    continue from (as :func:`simulate_cave`)."""
 
     from ._native import resolve_backend
 
@@ -914,13 +1004,19 @@ def simulate_cave_ensemble(
     R = keys.shape[0]
     if R < 1:
         raise ValueError(f"keys: expected at least one replicate, got {keys.shape}")
-    sched, shapes, st0 = _prepare(block_model, drawpoints, schedule, shapes, spec)
-    cv0 = init_cave_state(st0)
-    initial = record_cave(st0, cv0, 0, 0, 0, True)
-    bcast = lambda t: jax.tree.map(  # noqa: E731
-        lambda x: jnp.broadcast_to(x, (R, *x.shape)), t
-    )
-    st, cv = bcast(st0), bcast(cv0)
+    sched, shapes, st0, cv0 = prepare_cave(
+        block_model, drawpoints, schedule, spec, shapes=shapes, solid=solid,
+        fresh=start is None,
+    )  # fmt: skip
+    if start is None:
+        initial = record_cave(st0, cv0, 0, 0, 0, True)
+        bcast = lambda t: jax.tree.map(  # noqa: E731
+            lambda x: jnp.broadcast_to(x, (R, *x.shape)), t
+        )
+        st, cv = bcast(st0), bcast(cv0)
+    else:
+        st, cv = start
+        initial = jax.vmap(lambda s, c: record_cave(s, c, 0, 0, 0, True))(st, cv)
 
     def step(st, cv, mask, tonnes):
         return _period_vmap(st, cv, mask, tonnes, params, spec, keys, backend)

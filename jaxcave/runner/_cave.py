@@ -23,20 +23,24 @@ __all__ = ["CaveInputs", "build_cave", "shape_stack"]
 @dataclasses.dataclass(frozen=True, eq=False)
 class CaveInputs:
     """What a cave run needs: the spec, the shapes per schedule period (None where a
-    period has no shape of its own) and the warning height (m)."""
+    period has no shape of its own), the warning height (m) and the cells that
+    never cave (a sparse model's absent blocks filled as solid rock; None: none)."""
 
     scenario: CaveScenario
     spec: C.CaveSpec
     shapes: tuple[np.ndarray | None, ...]
     warning_m: float
+    solid: np.ndarray | None = None
 
 
-def build_cave(scenario, table, cave, periods) -> tuple[np.ndarray, CaveInputs]:
+def build_cave(
+    scenario, table, cave, periods, solid=None
+) -> tuple[np.ndarray, CaveInputs]:
     """Read the cave shapes of ``scenario.cave`` for the schedule's ``periods``.
 
     Returns ``(initial cave mask, CaveInputs)``: the initial mask is the inputs'
     cave (``inputs.cave_surface`` / ``cave_dxf``) joined with the first period's
-    shape, or that shape alone.
+    shape, or that shape alone, less the ``solid`` cells (never caved).
     """
     cs = scenario.cave
     missing = -np.inf if cs.missing_uncaved else None
@@ -69,6 +73,8 @@ def build_cave(scenario, table, cave, periods) -> tuple[np.ndarray, CaveInputs]:
                 field="cave",
             )
     init = cave if first is None else (first if cave is None else (cave | first))
+    if solid is not None:
+        init = init & ~solid
     spec = C.CaveSpec(
         swell=cs.swell,
         repose_deg=cs.repose_deg,
@@ -76,7 +82,7 @@ def build_cave(scenario, table, cave, periods) -> tuple[np.ndarray, CaveInputs]:
         propagation_rate_m=cs.propagation_rate_m or 0.0,
         rill_radius=cs.rill_radius,
     )
-    return init, CaveInputs(cs, spec, tuple(shapes), cs.air_gap_warning_m)
+    return init, CaveInputs(cs, spec, tuple(shapes), cs.air_gap_warning_m, solid)
 
 
 def shape_stack(ci: CaveInputs, nxyz) -> np.ndarray | None:

@@ -230,7 +230,12 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         )
 
     cave = _cave_mask(scenario, table)
-    if sparse.air.any() or sparse.rock.any():
+    if (sparse.air.any() or sparse.rock.any()) and (
+        cave is not None or scenario.cave is None
+    ):
+        # without a cave shape every block present is caved; with one (or with
+        # [cave], whose shapes come next) the blocks above the cave back stay in
+        # situ until they cave. Absent blocks filled as rock never cave.
         cave = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.rock
     air = sparse.air if sparse.air.any() else None
     granular = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.air
@@ -239,7 +244,8 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
     plan = io.read_schedule_csv(scenario.schedule, names)
     cave_in = None
     if scenario.cave is not None:
-        cave, cave_in = build_cave(scenario, table, cave, plan.periods)
+        solid = sparse.rock if sparse.rock.any() else None
+        cave, cave_in = build_cave(scenario, table, cave, plan.periods, solid)
         granular = cave & ~sparse.air  # the cave at the start of the draw
     attributes, gaps = grade_attributes(table, grades, granular)
     coupled = None

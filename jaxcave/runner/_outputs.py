@@ -181,7 +181,13 @@ def write_outputs(
         with folder.writing(DRAW_CONTROL_REPORT):
             files += write_draw_control(result, stage)
         notes.append(draw_control_note(inp))
-    summ = drawpoint_summary(inp, result.states, result.history, sc.percentiles)
+    summ = drawpoint_summary(
+        inp,
+        result.states,
+        result.history,
+        sc.percentiles,
+        caved_period=None if result.cave is None else result.cave["caved_periods"],
+    )
     with folder.writing(DRAWPOINT_SUMMARY) as p:
         files.append(write_csv(p, summ.columns))
     fields = run_fields(result) if (sc.figures or sc.fields) else None

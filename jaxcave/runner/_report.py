@@ -31,6 +31,8 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 
 from .. import flow
@@ -231,6 +233,7 @@ def drawpoint_summary(
     percentiles: Sequence[float],
     *,
     half_width: int | None = None,
+    caved_period: np.ndarray | None = None,
 ) -> DrawpointSummary:
     """Per drawpoint over the whole run: tonnes, height of draw, dilution, dilution
     entry and grades (ensembles: mean and percentiles over replicates).
@@ -250,27 +253,42 @@ def drawpoint_summary(
         hist: the history, batched ``(R, P, D)``.
         percentiles: reported for ensembles (R > 1).
         half_width: the draw column's half-width in cells.
+        caved_period: ``[cave]`` runs: ``(R, nx, ny, nz)`` the period before whose
+            draw each block caved (-1 never; :class:`jaxcave.flow.CaveState`).
+            The draw column then follows the cave: at the end of period ``p`` it
+            is the column of the cells caved by then (heights, HOD by period);
+            the run's HOD uses the last period's, the dilution entry the column
+            of the period in which the first diluent reported.
     """
 
     how = "argument"
     if half_width is None:
         half_width, how = column_half_width(inputs)
-    col = flow.draw_column_tonnes(
-        inputs.block_model, inputs.drawpoints, half_width=half_width
-    )
-    height = _column_heights(inputs, half_width)
     t = np.asarray(hist.tonnes, float)  # (R, P, D)
     R, P, D = t.shape
+
+    def columns(inp):
+        return (
+            flow.draw_column_tonnes(
+                inp.block_model, inp.drawpoints, half_width=half_width
+            ),
+            _column_heights(inp, half_width),
+        )
+
+    # (R, P, D): the column at the end of each period (a [cave] run's grows)
+    col_p, height_p = cave_columns(inputs, caved_period, P, columns)
+    col, height = col_p[:, -1].mean(axis=0), height_p[:, -1].mean(axis=0)
     tbm = np.asarray(hist.tonnes_by_material, float)
     dil_t = tbm[..., list(inputs.diluent_ids)].sum(axis=-1)
     total = t.sum(axis=1)  # (R, D)
     with np.errstate(invalid="ignore", divide="ignore"):
-        safe_col = np.where(col > 0, col, np.nan)
-        hod_by_period = 100.0 * np.cumsum(t, axis=1) / safe_col
+        safe_p = np.where(col_p > 0, col_p, np.nan)
+        safe_col = safe_p[:, -1]
+        hod_by_period = 100.0 * np.cumsum(t, axis=1) / safe_p
         q = {
             "tonnes": total,
             "hod_pct": 100.0 * total / safe_col,
-            "hod_m": total / safe_col * height,
+            "hod_m": total / safe_col * height_p[:, -1],
             "dilution_pct": np.where(
                 total > 0,
                 100.0 * dil_t.sum(axis=1) / np.where(total > 0, total, 1),
@@ -279,10 +297,8 @@ def drawpoint_summary(
         }
         de = np.stack(
             [
-                flow.dilution_entry(
-                    flow.replicate(states, r),
-                    list(inputs.diluent_ids),
-                    col,
+                _dilution_entry(
+                    flow.replicate(states, r), list(inputs.diluent_ids), col_p[r]
                 )
                 for r in range(R)
             ]
@@ -336,9 +352,61 @@ def drawpoint_summary(
         ),
         "units": "tonnes t, lengths m, dilution and HOD in % (0-100)",
     }
+    if caved_period is not None:
+        definition["draw_column_cave"] = (
+            "[cave] run: the column of each period holds the cells caved by its "
+            "end; column_t, column_height_m, hod_pct and hod_m use the last "
+            "period's (replicate mean), hod_pct_by_period each period's, "
+            "dilution_entry_pct the column of the period in which the first "
+            "diluent reported"
+        )
     per = dict(q)
     per["hod_pct_by_period"] = hod_by_period
+    per["column_t_by_period"] = np.broadcast_to(col_p, (R, P, D))
+    per["column_height_m_by_period"] = np.broadcast_to(height_p, (R, P, D))
     return DrawpointSummary(cols, per, col, height, definition)
+
+
+def cave_columns(inputs: FlowInputs, caved_period, P: int, columns):
+    """Column tonnes and heights ``(R, P, D)`` at the end of every period.
+
+    ``columns(inputs) -> (column_t (D,), column_height_m (D,))`` is the draw
+    column's one definition; it is applied to the block model whose cave is the
+    cave of each period (blocks with ``0 <= caved_period <= p``), so a growing
+    cave grows the columns. Without ``caved_period`` the static cave's columns
+    repeat (R = 1). Periods whose cave is unchanged are computed once."""
+    if caved_period is None:
+        c, h = columns(inputs)
+        return np.broadcast_to(c, (1, P, c.size)), np.broadcast_to(h, (1, P, h.size))
+    cp = np.asarray(caved_period)
+    bm = inputs.block_model
+    memo: dict[bytes, tuple] = {}
+    cols = np.zeros((cp.shape[0], P, len(inputs.drawpoints)))
+    heights = np.zeros_like(cols)
+    for r in range(cp.shape[0]):
+        for p in range(P):
+            cave = (cp[r] >= 0) & (cp[r] <= p)
+            key = np.packbits(cave).tobytes()
+            if key not in memo:
+                b = eqx.tree_at(lambda b: b.cave, bm, jnp.asarray(cave))
+                memo[key] = columns(dataclasses.replace(inputs, block_model=b))
+            cols[r, p], heights[r, p] = memo[key]
+    return cols, heights
+
+
+def _dilution_entry(state, diluent, col_p) -> np.ndarray:
+    """:func:`jaxcave.flow.dilution_entry` against the column of the period in
+    which each drawpoint's first diluent reported, ``col_p`` ``(P, D)``."""
+    log = flow.extraction_log(state)
+    dil = np.isin(log["material"], np.atleast_1d(diluent))
+    P, D = col_p.shape
+    when = np.full(D, P - 1)
+    for d in range(D):
+        hit = np.nonzero(dil & (log["drawpoint"] == d))[0]
+        if hit.size:
+            when[d] = min(int(log["period"][hit[0]]), P - 1)
+    by_p = {p: flow.dilution_entry(state, diluent, col_p[p]) for p in set(when)}
+    return np.array([by_p[when[d]][d] for d in range(D)])
 
 
 # every CSV a run writes: floats with 15 significant digits (jaxcave.io.write_csv)

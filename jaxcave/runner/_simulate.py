@@ -425,6 +425,7 @@ def simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend="jax"):
                 ci.spec,
                 key=key,
                 shapes=shapes,
+                solid=ci.solid,
                 progress=progress,
                 backend=backend,
             )
@@ -436,6 +437,7 @@ def simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend="jax"):
                 ci.spec,
                 keys=jax.random.split(key, R),
                 shapes=shapes,
+                solid=ci.solid,
                 progress=progress,
                 backend=backend,
             )
@@ -462,6 +464,10 @@ def simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend="jax"):
         "initial_cave_back_m": np.asarray(initial.cave_back_m),
         "caved_period": np.asarray(run.cave.caved_period[0]).reshape(
             inputs.block_model.shape
+        ),
+        # every replicate's (the propagation rule depends on the draw)
+        "caved_periods": np.asarray(run.cave.caved_period).reshape(
+            (R, *inputs.block_model.shape)
         ),
         "balance": balance,
     }
