@@ -173,17 +173,65 @@ def test_too_many_shapes_and_a_bad_period_label_are_one_line_errors(tmp_path):
     assert "\n" not in str(e.value)
 
 
-def test_cave_with_coupling_or_checkpoints_is_refused(tmp_path):
-    toml = _scenario(tmp_path, _THREE)
+def _csvs(out):
+    return {p.name: p.read_text() for p in out.iterdir() if p.suffix == ".csv"}
+
+
+def test_cave_run_interrupted_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """A [cave] run in chunks of 2 periods, interrupted in its second chunk and
+    resumed, writes byte for byte the reports of the uninterrupted run (cave
+    report included)."""
+    from jaxcave import _cli
+    from jaxcave.flow import _cave as C
+    from jaxcave.runner._checkpoint import Checkpoint, checkpoint_dir
+
+    toml = _scenario(tmp_path, _THREE, figures=False, fields=False, replicates=2)
+    base = ["run", str(toml), "--no-progress"]
+    whole = tmp_path / "whole"
+    assert _cli.main([*base, "--out", str(whole)]) == 0
+    out = tmp_path / "out"
+    real = C.simulate_cave_ensemble
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(C, "simulate_cave_ensemble", flaky)
+    assert _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"]) == 130
+    head = Checkpoint(out, 1, {}).header()
+    assert head["periods_done"] == 2 and head["identity"]["run"] == "flow+cave"
+    calls.clear()
+    monkeypatch.setattr(C, "simulate_cave_ensemble", real)
+    rc = _cli.main([*base, "--out", str(out), "--resume", "--checkpoint-every", "2"])
+    assert rc == 0
+    assert _csvs(out) == _csvs(whole)  # byte for byte, cave_report.csv included
+    assert not checkpoint_dir(out).exists()
+
+
+def test_cave_with_coupling_grows_the_cave_under_stress_and_fragmentation(tmp_path):
+    """[cave] with [coupling]: the same cave as the flow-only cave run (the cave
+    steps do not depend on stress), stress read on the growing cave, and a
+    checkpointed coupled cave run equal to the uninterrupted one."""
+    toml = _scenario(tmp_path, _THREE, figures=False, fields=False)
     text = toml.read_text()
-    toml.write_text(text.replace("[cave]", "[coupling]\nperiod_days = 30\n\n[cave]"))
-    with pytest.raises(ScenarioError, match="cannot be combined with") as e:
-        runner.load_scenario(toml)
-    assert e.value.field == "cave"
-    toml.write_text(text)
-    with pytest.raises(ScenarioError, match="checkpoints do not cover"):
-        runner.run(toml, tmp_path / "out", checkpoint_every=1, progress=False)
-    assert not (tmp_path / "out").exists()
+    toml.write_text(
+        text.replace("[cave]", "[coupling]\nperiod_days = 30\n\n[coupling.stress]\n"
+                     "interval = 1\n\n[cave]")
+    )  # fmt: skip
+    out = runner.run(toml, tmp_path / "out", progress=False)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["cave"]["parcels_conserved"] is True
+    assert s["cave"]["caved_cells_per_period"][:3] == [0.0, 120.0, 120.0]
+    with open(out / "cave_report.csv") as fh:
+        back = [float(r["cave_back_elevation_m"]) for r in csv.DictReader(fh)
+                if r["drawpoint"] == "DP2"]  # fmt: skip
+    assert back[:3] == [512.0, 516.0, 520.0]
+    assert s["coupling"]["stress"] is not None
+    chunked = runner.run(toml, tmp_path / "chunked", progress=False, checkpoint_every=2)
+    assert _csvs(chunked) == _csvs(out)
 
 
 def test_bundled_growing_cave_scenario_loads():

@@ -41,6 +41,7 @@ from ..flow import (
     make_schedule,
     run_period,
 )
+from ..flow._cave import CaveSpec, cave_after_draw, cave_before_draw
 from ._probes import LoadCellProbe, ProbeSeries, probe_stress
 from ._stress import (
     StressCoupling,
@@ -53,6 +54,8 @@ from ._stress import (
 __all__ = ["CoupledResult", "simulate_coupled", "stress_key_for"]
 
 _run_period_jit = eqx.filter_jit(run_period)
+_cave_before_jit = eqx.filter_jit(cave_before_draw)
+_cave_after_jit = eqx.filter_jit(cave_after_draw)
 
 
 def stress_key_for(key: jax.Array) -> jax.Array:
@@ -109,6 +112,10 @@ class CoupledResult(eqx.Module):
         frag_state: the fragmentation state at the end (or ``None``).
         frag_report: per-period hook reports stacked over periods (or ``None``).
         timings: wall seconds spent in ``flow``, ``stress``, ``fragmentation``.
+        cave_state: with ``cave``: the :class:`jaxcave.flow.CaveState` at the end
+            (else ``None``).
+        cave_history: with ``cave``: the :class:`jaxcave.flow.CaveRecord` of
+            every period stacked (P, ...) (else ``None``).
     """
 
     state: FlowState
@@ -120,6 +127,8 @@ class CoupledResult(eqx.Module):
     frag_state: Any
     frag_report: Any
     timings: dict
+    cave_state: Any = None
+    cave_history: Any = None
 
 
 def _stack(xs):
@@ -144,6 +153,9 @@ def simulate_coupled(
     save_grids: bool = False,
     state: FlowState | None = None,
     resume: CoupledResult | None = None,
+    cave: CaveSpec | None = None,
+    cave_shapes=None,
+    cave_state=None,
 ) -> CoupledResult:
     """Flow, stress during draw and fragmentation during flow, coupled per period.
 
@@ -170,6 +182,15 @@ def simulate_coupled(
             all periods, bit for bit the result of one call over the whole
             schedule. With both stress and fragmentation, the earlier periods must
             end on a stress reading (a multiple of ``stress.interval``).
+        cave: a growing cave (:class:`jaxcave.flow.CaveSpec`): the cave steps of
+            :func:`jaxcave.flow.simulate_cave` around every period's draw
+            (growth, propagation and free fall before it, free fall and rilling
+            after it), so stress and fragmentation see the cave of each period.
+        cave_shapes: with ``cave``: ``(S, nx, ny, nz)`` booleans, the cave shape
+            of period ``p < S`` of the whole run (resumed runs too).
+        cave_state: with ``cave``: the cave state to start from, made with
+            ``state`` by :func:`jaxcave.flow.prepare_cave` (a resumed run
+            carries its own).
 
     Returns:
         :class:`CoupledResult`.
@@ -191,14 +212,19 @@ def simulate_coupled(
         raise ValueError(f"period_days: expected finite values > 0, got {period_days}")
     P0 = 0
     if resume is not None:
-        if state is not None:
+        if state is not None or cave_state is not None:
             raise ValueError("state and resume: give one (resume carries its state)")
         _check_resume(resume, stress, fragmentation, names)
         state = resume.state
+        cave_state = resume.cave_state
         P0 = int(resume.history.tonnes.shape[0])
     elif state is None:
         state = init_state(
             block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
+        )
+    if (cave is None) != (cave_state is None):
+        raise ValueError(
+            "cave and cave_state: give both (prepare_cave makes the states) or neither"
         )
     dt = state.parcel_density.dtype
     skey = stress_key_for(key) if stress_key is None else stress_key
@@ -254,7 +280,7 @@ def simulate_coupled(
             # the field of the reading at period P0: the same state, s field and
             # compiled function give it bit for bit
             last_field = _stress_eval(state, stress, eps, probes, save_field)[1]
-    records = []
+    records, cave_records = [], []
     bar = tqdm(
         range(P),
         desc="coupled periods",
@@ -264,9 +290,20 @@ def simulate_coupled(
     for p in bar:
         prev_distance = state.parcel_distance
         t0 = time.perf_counter()
+        if cave is not None:
+            q = P0 + p
+            mask = None
+            if cave_shapes is not None and q < len(cave_shapes):
+                mask = jnp.asarray(cave_shapes[q])
+            state, cave_state, n_caved, fallen = _cave_before_jit(
+                state, cave_state, mask, cave
+            )
         state, rec = _run_period_jit(
             state, jnp.asarray(sched[p], dt), flow_params, key=key, backend=backend
         )
+        if cave is not None:
+            state, crec = _cave_after_jit(state, cave_state, cave, n_caved, fallen)
+            cave_records.append(crec)
         if stress is not None or fragmentation is not None:
             jax.block_until_ready(state.grid)
             timings["flow"] += time.perf_counter() - t0
@@ -314,6 +351,8 @@ def simulate_coupled(
         frag_state=fstate,
         frag_report=_stack(reports) if reports else None,
         timings=timings,
+        cave_state=cave_state,
+        cave_history=_stack(cave_records) if cave_records else None,
     )
     return out if resume is None else _join(resume, out)
 
@@ -360,4 +399,6 @@ def _join(a: CoupledResult, b: CoupledResult) -> CoupledResult:
         frag_state=b.frag_state,
         frag_report=cat(a.frag_report, b.frag_report),
         timings={k: a.timings.get(k, 0.0) + v for k, v in b.timings.items()},
+        cave_state=b.cave_state,
+        cave_history=cat(a.cave_history, b.cave_history),
     )

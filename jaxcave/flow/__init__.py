@@ -17,6 +17,7 @@ from ._cave import (
     cave_profile,
     drawpoint_air_gap,
     parcel_balance,
+    prepare_cave,
     simulate_cave,
     simulate_cave_ensemble,
 )
@@ -105,6 +106,7 @@ __all__ = [
     "movement_zone",
     "native_available",
     "parcel_balance",
+    "prepare_cave",
     "recovery_metrics",
     "run_period",
     "save_checkpoint",

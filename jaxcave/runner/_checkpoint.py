@@ -293,6 +293,7 @@ class Checkpoint:
         *,
         parcels_fixed: bool = True,
         check_coupled=None,
+        cave_of=None,
     ):
         """Load what :meth:`save_run` wrote and check it is a state this run can
         reach: the flow part with :func:`check_flow_states` from ``initial`` (the
@@ -306,6 +307,9 @@ class Checkpoint:
             parcels_fixed: the parcels' properties cannot change (no
                 fragmentation).
             check_coupled: validator of the coupled part, or None.
+            cave_of: ``[cave]`` runs: ``cave_of(coupled)`` gives the batched
+                :class:`jaxcave.flow.CaveState` saved with the run, against which
+                the caved cells and the parcels are checked.
 
         Returns ``(states, history, coupled, periods_done)``. Raises
         :class:`ScenarioError` naming the file (one line) when there is no
@@ -318,8 +322,9 @@ class Checkpoint:
 
         def validate(tree, done):
             states, history, coupled = tree
+            caves = None if cave_of is None else cave_of(coupled)
             check_flow_states(states, history, initial, done,
-                              parcels_fixed=parcels_fixed)  # fmt: skip
+                              parcels_fixed=parcels_fixed, caves=caves)  # fmt: skip
             if check_coupled is not None:
                 check_coupled(coupled, done)
 
@@ -356,7 +361,7 @@ def _short(v) -> str:
 
 
 def check_flow_states(states, history, initial, periods_done: int, *,
-                      parcels_fixed: bool = True) -> None:  # fmt: skip
+                      parcels_fixed: bool = True, caves=None) -> None:  # fmt: skip
     """Raise ``ValueError`` unless ``states`` (batched, leading axis R) and
     ``history`` (``(R, periods_done, ...)``) are what a run from ``initial`` (the
     unbatched :func:`jaxcave.flow.init_state`) can reach after ``periods_done``
@@ -368,6 +373,10 @@ def check_flow_states(states, history, initial, periods_done: int, *,
     drawpoints and periods and its counts per drawpoint against ``emit_count``
     and the history; voids in flight on VOID cells; every float finite; with
     ``parcels_fixed`` (flow-only runs), the parcels' properties unchanged.
+    With ``caves`` (the batched :class:`jaxcave.flow.CaveState` of a ``[cave]``
+    run), solid rock may only have caved: a cell is rock unless its block caved
+    (``caved_period``), and the parcels are those of the blocks with
+    ``has_parcel``, whose cave record must cover the initial parcels.
     """
     names = [f for f in type(initial).__dataclass_fields__ if f != "geometry"]
     lead = np.shape(states.grid)[0]
@@ -415,18 +424,33 @@ def check_flow_states(states, history, initial, periods_done: int, *,
         g = s.grid
         if np.any(g < ROCK) or np.any(g >= N):
             raise ValueError(f"{where}state grid: codes out of range")
-        if not np.array_equal(g == ROCK, g0 == ROCK):
-            raise ValueError(f"{where}state grid: solid rock changed")
+        want0 = markers0
+        if caves is None:
+            if not np.array_equal(g == ROCK, g0 == ROCK):
+                raise ValueError(f"{where}state grid: solid rock changed")
+        else:
+            cv = jax.tree.map(lambda x, r=r: np.asarray(x)[r], caves)
+            has, cp = np.asarray(cv.has_parcel), np.asarray(cv.caved_period)
+            want0 = np.nonzero(has)[0].astype(markers0.dtype)
+            if (
+                has.shape != (N,)
+                or np.any(g[g0 != ROCK] == ROCK)
+                or not np.all(has[markers0])
+                or np.any(cp[has] < 0)
+                or np.any(cp > periods_done)
+                or np.any(cp[np.asarray(cv.solid)] >= 0)
+            ):
+                raise ValueError(f"{where}cave state: does not fit the grid")
         n = int(s.log_count)
         if not 0 <= n <= L:
             raise ValueError(f"{where}state log_count {n}, expected 0..{L}")
         logged = s.log_marker[:n]
         here = np.concatenate([g[g >= 0], logged])
-        if np.any(logged < 0) or not np.array_equal(np.sort(here), markers0):
+        if np.any(logged < 0) or not np.array_equal(np.sort(here), want0):
             raise ValueError(
                 f"{where}parcels not conserved (grid + extraction log: {here.size} "
                 f"markers, {np.unique(here).size} distinct, expected the "
-                f"{markers0.size} of the block model)"
+                f"{want0.size} of the block model)"
             )
         if np.any(s.log_marker[n:] != -1):
             raise ValueError(f"{where}state log_marker: entries past log_count")
@@ -455,9 +479,9 @@ def check_flow_states(states, history, initial, periods_done: int, *,
 
 # CoupledResult fields and how their leading axis grows: with the periods done,
 # with the stress readings (1 + periods // interval), or not at all
-_PER_PERIOD = ("frag_report",)
+_PER_PERIOD = ("frag_report", "cave_history")
 _PER_READING = ("probes", "load_balance", "stress_fields", "grids")
-_FIXED = ("frag_state", "timings")
+_FIXED = ("frag_state", "timings", "cave_state")
 
 
 def check_coupled_parts(parts, template, initial, periods_done: int, *,

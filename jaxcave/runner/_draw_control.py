@@ -111,8 +111,8 @@ def draw_control_note(inputs) -> str:
     req, given = plan["requested_t"].sum(), plan["given_t"].sum()
     return (
         f"[draw_control] strategy {spec.strategy!r}: {req:.6g} t requested, the "
-        f"rule gives {given:.6g} t, {plan['carried_t'][-1]:.6g} t carried after "
-        "the last period (draw_control_report.csv)"
+        f"rule gives {given:.6g} t, {round(plan['carried_t'][-1], 6) + 0.0:.6g} t "
+        "carried after the last period (draw_control_report.csv)"
     )
 
 

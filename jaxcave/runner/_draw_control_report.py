@@ -138,10 +138,10 @@ def write_draw_control(result, stage: Path) -> list[Path]:
             stage / PERIODS,
             {
                 "period": list(inp.periods),
-                "target_t": plan["target_t"],
-                "carried_in_t": plan["carried_in_t"],
-                "given_t": plan["given_t"].sum(1),
-                "carried_t": plan["carried_t"],
+                "target_t": balance_t(plan["target_t"]),
+                "carried_in_t": balance_t(plan["carried_in_t"]),
+                "given_t": balance_t(plan["given_t"].sum(1)),
+                "carried_t": balance_t(plan["carried_t"]),
                 "drawn_t": _nanmean(drawn.sum(2)),
                 "isolated_pct": _nanmean(iso_pct),
             },
@@ -195,9 +195,9 @@ def write_draw_control(result, stage: Path) -> list[Path]:
         "tonnes_per_m": dict(zip(names, map(float, tpm), strict=True)),
         "column_t": dict(zip(names, map(float, plan["column_t"]), strict=True)),
         "totals_t": {
-            "requested": float(plan["requested_t"].sum()),
-            "given": float(plan["given_t"].sum()),
-            "carried_after_last_period": float(plan["carried_t"][-1]),
+            "requested": float(balance_t(plan["requested_t"].sum())),
+            "given": float(balance_t(plan["given_t"].sum())),
+            "carried_after_last_period": float(balance_t(plan["carried_t"][-1])),
             "drawn_mean": float(drawn.sum((1, 2)).mean()),
             "owed_by_the_simulator_mean": float(owed.mean()),
         },
@@ -226,6 +226,13 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     (stage / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
     files.append(stage / SUMMARY)
     return files
+
+
+def balance_t(x):
+    """Tonnes of a balance as reported: rounded to the gram (1e-6 t), so the
+    rule's float residues (a carried -7.3e-12 t) print as 0; the plan itself
+    keeps its floats (round at the report, not in the state)."""
+    return np.round(np.asarray(x, float), 6) + 0.0  # + 0.0: no -0
 
 
 def _laubscher(inp, result, drawn, plan, spec) -> dict:

@@ -79,7 +79,8 @@ def run(
         if checkpoint_every is not None or resume:
             identity = run_identity(
                 sc,
-                kind="flow" if inputs.coupling is None else "coupled",
+                kind=("flow" if inputs.coupling is None else "coupled")
+                + ("" if inputs.cave is None else "+cave"),
                 seed=seed,
                 replicates=R,
                 periods=len(inputs.periods),

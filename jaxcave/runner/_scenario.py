@@ -242,8 +242,6 @@ def load_scenario(path: str | Path) -> Scenario:
     percentiles = tuple(float(q) for q in qs)
     coupled = parse_coupling(path, data.get("coupling"))
     cave = parse_cave(path, data.get("cave"))
-    if cave is not None and coupled is not None:
-        raise r.error("cave", "a [cave] table cannot be combined with [coupling] yet")
     fp = r.get("drawpoints", "footprint_m", None)
     if fp is not None:
         if (

@@ -133,13 +133,13 @@ def simulate_scenario(
     seed = sc.seed if seed is None else check_count(seed, "seed", 0, SEED_MAX)
     key = jax.random.key(seed)
     t0 = time.perf_counter()
-    if inputs.cave is not None:
-        if checkpoint is not None:
-            raise ScenarioError(sc.path, "checkpoints do not cover [cave] runs yet")
-        return simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend)
-    args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
     if resume and checkpoint is None:
         raise ValueError("resume: needs a checkpoint")
+    if inputs.cave is not None and inputs.coupling is None:
+        return simulate_cave_scenario(
+            inputs, R, seed, key, progress, t0, backend, checkpoint, resume
+        )
+    args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
     if inputs.coupling is not None:
         res = _simulate_coupled(
             inputs, args, R, seed, key, progress, t0, workers, checkpoint, resume,
@@ -222,6 +222,11 @@ def _flow_in_chunks(
     return states, jax.tree.map(jnp.asarray, history)
 
 
+def _stacked_caves(parts):
+    """The cave states of a coupled checkpoint's parts, stacked over replicates."""
+    return _stack([p.cave_state for p in parts])
+
+
 def _stack(trees):
     return jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *trees)
 
@@ -245,7 +250,9 @@ def _join_runs(states, history, rest) -> list:
     ]
 
 
-def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list:
+def _coupled_in_chunks(
+    inputs, args, kw, ckpt: Checkpoint, resume: bool, init=None
+) -> list:
     """The coupled run, ``ckpt.every`` periods at a time, saved after each chunk
     (every replicate's :class:`jaxcave.coupled.CoupledResult` so far)."""
     from .. import coupled  # by attribute: tests interrupt simulate_coupled_ensemble
@@ -263,7 +270,10 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
                 "a stress reading",
                 field="coupling.stress.interval",
             )
-    big = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
+    init = init or {}  # the cave runs' initial states
+    big = init.get("state")
+    if big is None:
+        big = flow.init_state(bm, dps, log_capacity=flow.log_capacity_for(bm, sched))
     R = kw["keys"].shape[0]
     done, runs = 0, None
     if resume:
@@ -272,7 +282,9 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
         one = coupled.simulate_coupled(
             bm, dps, np.zeros_like(sched[:1]), params, key=kw["keys"][0],
             stress=c.stress, fragmentation=c.fragmentation, probes=kw["probes"],
-            period_days=days[:1], state=big, progress=False,
+            period_days=days[:1], progress=False,
+            **{k: v for k, v in kw.items() if k.startswith("cave")},
+            **(init or dict(state=big)),
         )  # fmt: skip
         template = _split_runs([one] * R)
         interval = None if c.stress is None else c.stress.interval
@@ -286,6 +298,7 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
             # only fragmentation changes the parcels' properties
             parcels_fixed=c.fragmentation is None,
             check_coupled=check,
+            cave_of=None if not init else _stacked_caves,
         )
         runs = _join_runs(states, history, rest)
 
@@ -297,7 +310,7 @@ def _coupled_in_chunks(inputs, args, kw, ckpt: Checkpoint, resume: bool) -> list
             params,
             period_days=days[start:stop],
             resume=runs,
-            **(kw if runs is not None else dict(kw, state=big)),
+            **(kw if runs is not None else dict(kw, **(init or dict(state=big)))),
         )
 
     return _in_chunks(ckpt, P, done, runs, step, _split_runs)
@@ -321,12 +334,22 @@ def _simulate_coupled(
         workers=workers,
         backend=backend,
     )
+    start = {}
+    if inputs.cave is not None:  # the cave steps around every period's draw
+        ci = inputs.cave
+        _, shapes, st0, cv0 = C.prepare_cave(
+            *args[:3], ci.spec, shapes=shape_stack(ci, args[0].shape), solid=ci.solid
+        )
+        kw.update(cave=ci.spec, cave_shapes=shapes)
+        start = dict(state=st0, cave_state=cv0)
     # replicates run concurrently on the CPU cores (results identical to
     # sequential runs: each depends on its key only)
     if ckpt is None:
-        runs = coupled.simulate_coupled_ensemble(*args, period_days=c.period_days, **kw)
+        runs = coupled.simulate_coupled_ensemble(
+            *args, period_days=c.period_days, **kw, **start
+        )
     else:
-        runs = _coupled_in_chunks(inputs, args, kw, ckpt, resume)
+        runs = _coupled_in_chunks(inputs, args, kw, ckpt, resume, start)
     st, h = jax.tree.map(lambda *x: jnp.stack(x), *[(r.state, r.history) for r in runs])
     jax.block_until_ready(h)
     frag = None
@@ -353,9 +376,16 @@ def _simulate_coupled(
             "mass_drawn_t": np.asarray(ps.mass_drawn_t),
             "ratio": np.asarray(ps.ratio),
         }
+    cave = None
+    if inputs.cave is not None:
+        cv = jax.tree.map(lambda *x: jnp.stack(x), *[r.cave_state for r in runs])
+        ch = jax.tree.map(lambda *x: jnp.stack(x), *[r.cave_history for r in runs])
+        st0, cv0 = start["state"], start["cave_state"]
+        cave = cave_results(inputs, st, cv, ch, C.record_cave(st0, cv0, 0, 0, 0, True))
     return RunResult(
-        inputs, R, seed, st, h, time.perf_counter() - t0, frag, timings, stress
-    )
+        inputs, R, seed, st, h, time.perf_counter() - t0, frag, timings, stress,
+        cave=cave,
+    )  # fmt: skip
 
 
 def extraction_probes(inputs: FlowInputs) -> tuple:
@@ -413,47 +443,105 @@ def largest_fragments(runs, fragmentation) -> np.ndarray:
     )
 
 
-def simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend="jax"):
-    """The flow-only run with ``[cave]``: the same keys as the static-cave run."""
+def simulate_cave_scenario(
+    inputs, R, seed, key, progress, t0, backend="jax", ckpt=None, resume=False
+):
+    """The flow-only run with ``[cave]``: the same keys as the static-cave run;
+    with a checkpoint, ``ckpt.every`` periods at a time (bit for bit the same)."""
     ci = inputs.cave
-    args = (inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params)
-    shapes = shape_stack(ci, inputs.block_model.shape)
+    bm, dps, sched, params = (
+        inputs.block_model, inputs.drawpoints, inputs.schedule, inputs.params
+    )  # fmt: skip
+    shapes = shape_stack(ci, bm.shape)
+    keys = key[None] if R == 1 else jax.random.split(key, R)
     try:
-        if R == 1:
-            run = C.simulate_cave(
-                *args,
-                ci.spec,
-                key=key,
-                shapes=shapes,
-                solid=ci.solid,
-                progress=progress,
-                backend=backend,
-            )
-            run = jax.tree.map(lambda x: x[None], run)
-            initial = jax.tree.map(lambda x: x[0], run.initial)
-        else:
-            run = C.simulate_cave_ensemble(
-                *args,
-                ci.spec,
-                keys=jax.random.split(key, R),
-                shapes=shapes,
-                solid=ci.solid,
-                progress=progress,
-                backend=backend,
-            )
-            initial = run.initial
+        _, shapes, st0, cv0 = C.prepare_cave(
+            bm, dps, sched, ci.spec, shapes=shapes, solid=ci.solid
+        )
     except ValueError as e:
         raise ScenarioError(inputs.scenario.path, str(e), field="cave") from None
-    jax.block_until_ready(run.history)
+    initial = C.record_cave(st0, cv0, 0, 0, 0, True)
+    bcast = lambda t: jax.tree.map(  # noqa: E731
+        lambda x: jnp.broadcast_to(x, (R, *x.shape)), t
+    )
+
+    def step(carry, start, stop):
+        states, caves, history, cave_history = carry
+        part = None
+        if shapes is not None and start < shapes.shape[0]:
+            part = shapes[start:stop]
+        kw = dict(shapes=part, solid=ci.solid, progress=progress, backend=backend)
+        if R == 1:
+            one = jax.tree.map(lambda x: x[0], (states, caves))
+            run = C.simulate_cave(
+                bm, dps, sched[start:stop], params, ci.spec, key=key, start=one, **kw
+            )
+            run = jax.tree.map(lambda x: x[None], run)
+        else:
+            run = C.simulate_cave_ensemble(
+                bm, dps, sched[start:stop], params, ci.spec, keys=keys,
+                start=(states, caves), **kw,
+            )  # fmt: skip
+        cat = lambda a, b: jax.tree.map(  # noqa: E731
+            lambda u, v: np.concatenate([np.asarray(u), np.asarray(v)], axis=1), a, b
+        )
+        return (
+            run.state,
+            run.cave,
+            cat(history, run.history),
+            cat(cave_history, run.cave_history),
+        )
+
+    empty = lambda tree: jax.tree.map(  # noqa: E731
+        lambda x: np.zeros((R, 0, *x.shape), x.dtype), tree
+    )
+    dt = st0.parcel_density.dtype
+    _, _, rec, crec = eqx.filter_eval_shape(
+        C.cave_period, st0, cv0, None, jnp.asarray(sched[0], dt), params, ci.spec,
+        key=key,
+    )  # fmt: skip
+    carry = (bcast(st0), bcast(cv0), empty(rec), empty(crec))
+    try:
+        if ckpt is None:
+            carry = step(carry, 0, sched.shape[0])
+        else:
+            done = 0
+            if resume:
+                s, h, (c, ch), done = ckpt.load_run(
+                    st0, (carry[0], carry[2], (carry[1], carry[3])),
+                    cave_of=lambda parts: parts[0],
+                )  # fmt: skip
+                carry = (*jax.tree.map(jnp.asarray, (s, c)), h, ch)
+            carry = _in_chunks(
+                ckpt, sched.shape[0], done, carry, step,
+                lambda c: (c[0], c[2], (c[1], c[3])),
+            )  # fmt: skip
+    except ValueError as e:
+        if isinstance(e, ScenarioError):
+            raise
+        raise ScenarioError(inputs.scenario.path, str(e), field="cave") from None
+    states, caves, history, cave_history = carry
+    history = jax.tree.map(jnp.asarray, history)
+    jax.block_until_ready(history)
+    cave = cave_results(inputs, states, caves, cave_history, initial)
+    return RunResult(
+        inputs, R, seed, states, history, time.perf_counter() - t0, cave=cave,
+        backend=backend,
+    )  # fmt: skip
+
+
+def cave_results(inputs, states, caves, ch, initial) -> dict:
+    """``RunResult.cave`` from the final states and cave states (batched over R),
+    the cave records ``(R, P, ...)`` and the record of the start (unbatched)."""
+    R = np.shape(states.grid)[0]
     balance = [
         C.parcel_balance(
-            flow.replicate(run.state, r),
-            jax.tree.map(lambda x, r=r: x[r], run.cave),
+            flow.replicate(states, r), jax.tree.map(lambda x, r=r: x[r], caves)
         )
         for r in range(R)
     ]
-    ch = run.cave_history
-    cave = {
+    shape = inputs.block_model.shape
+    return {
         "cave_back_m": np.asarray(ch.cave_back_m),  # (R, P, nx, ny)
         "muck_top_m": np.asarray(ch.muck_top_m),
         "air_gap_m": np.asarray(ch.air_gap_m),
@@ -462,22 +550,8 @@ def simulate_cave_scenario(inputs, R, seed, key, progress, t0, backend="jax"):
         "rilled": np.asarray(ch.rilled),
         "rill_settled": np.asarray(ch.rill_settled),
         "initial_cave_back_m": np.asarray(initial.cave_back_m),
-        "caved_period": np.asarray(run.cave.caved_period[0]).reshape(
-            inputs.block_model.shape
-        ),
+        "caved_period": np.asarray(caves.caved_period[0]).reshape(shape),
         # every replicate's (the propagation rule depends on the draw)
-        "caved_periods": np.asarray(run.cave.caved_period).reshape(
-            (R, *inputs.block_model.shape)
-        ),
+        "caved_periods": np.asarray(caves.caved_period).reshape((R, *shape)),
         "balance": balance,
     }
-    return RunResult(
-        inputs,
-        R,
-        seed,
-        run.state,
-        run.history,
-        time.perf_counter() - t0,
-        cave=cave,
-        backend=backend,
-    )
