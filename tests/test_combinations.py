@@ -295,3 +295,30 @@ def test_one_hod_across_rule_and_summary(tmp_path_factory, row):
         # the simulator draws whole cells: at most one cell's tonnes apart
         tol = cell_t / plan["tonnes_per_m"][d] + 1e-9
         assert abs(plan["hod_given_m"][-1, d] - hod[name]) <= tol, name
+
+
+@pytest.mark.slow  # 2 x 16 replicates of the demo with a growing cave
+def test_backends_agree_in_law_on_tonnes_by_material(tmp_path):
+    """The dense demo with three cave shapes, 16 replicates on each backend: the
+    waste tonnes drawn per replicate have the same law (Welch's t and
+    Kolmogorov-Smirnov, p > 0.001 each; the two kernels use other random streams,
+    so only the law can agree), and each replicate draws the same total."""
+    from scipy import stats
+
+    row = ("dense", "surfaces", "none", "off", "jax", "whole")
+    toml = _scenario(tmp_path, row)
+    waste = {}
+    for backend in ("jax", "native"):
+        sc = runner.load_scenario(toml)
+        inputs = runner.build_inputs(sc)
+        res = runner.simulate_scenario(
+            inputs, replicates=16, progress=False, backend=backend
+        )
+        w = inputs.material_labels.index("waste")
+        tbm = np.asarray(res.history.tonnes_by_material, float)  # (R, P, D, M)
+        waste[backend] = tbm[..., w].sum(axis=(1, 2))
+        total = tbm.sum(axis=(1, 2, 3))
+        assert np.ptp(total) <= float(np.asarray(inputs.block_model.cell_tonnes).max())
+    a, b = waste["jax"], waste["native"]
+    assert stats.ttest_ind(a, b, equal_var=False).pvalue > 1e-3, (a.mean(), b.mean())
+    assert stats.ks_2samp(a, b).pvalue > 1e-3

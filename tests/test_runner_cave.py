@@ -211,17 +211,38 @@ def test_cave_run_interrupted_resumes_bit_for_bit(tmp_path, monkeypatch):
     assert not checkpoint_dir(out).exists()
 
 
+_COUPLING = """[coupling]
+period_days = 30
+
+[coupling.stress]
+interval = 1
+
+[coupling.fragmentation]
+alpha = 0.002
+beta = 1.0
+ucs = 0.2
+
+[coupling.fragmentation.psd.ore]
+d10 = 0.3
+d50 = "MeanDia"
+
+[coupling.fragmentation.psd.waste]
+d10 = 0.1
+d50 = "MeanDia"
+
+"""
+
+
 def test_cave_with_coupling_grows_the_cave_under_stress_and_fragmentation(tmp_path):
-    """[cave] with [coupling]: the same cave as the flow-only cave run (the cave
-    steps do not depend on stress), stress read on the growing cave, and a
-    checkpointed coupled cave run equal to the uninterrupted one."""
+    """[cave] with [coupling]: the surveyed cave grows as in the flow-only cave run
+    (shapes do not depend on the draw), the stress after the draw is read on the
+    blocks caved during the run, fragmentation reports every period, and a
+    checkpointed coupled cave run writes the uninterrupted one's reports."""
     toml = _scenario(tmp_path, _THREE, figures=False, fields=False)
-    text = toml.read_text()
-    toml.write_text(
-        text.replace("[cave]", "[coupling]\nperiod_days = 30\n\n[coupling.stress]\n"
-                     "interval = 1\n\n[cave]")
-    )  # fmt: skip
-    out = runner.run(toml, tmp_path / "out", progress=False)
+    toml.write_text(toml.read_text().replace("[cave]", _COUPLING + "[cave]"))
+    inputs = runner.build_inputs(runner.load_scenario(toml))
+    res = runner.simulate_scenario(inputs, progress=False)
+    out = runner.write_outputs(res, tmp_path / "out")
     s = json.loads((out / "summary.json").read_text())
     assert s["cave"]["parcels_conserved"] is True
     assert s["cave"]["caved_cells_per_period"][:3] == [0.0, 120.0, 120.0]
@@ -229,7 +250,18 @@ def test_cave_with_coupling_grows_the_cave_under_stress_and_fragmentation(tmp_pa
         back = [float(r["cave_back_elevation_m"]) for r in csv.DictReader(fh)
                 if r["drawpoint"] == "DP2"]  # fmt: skip
     assert back[:3] == [512.0, 516.0, 520.0]
-    assert s["coupling"]["stress"] is not None
+    # stress on the grown cave: the cells caved before periods 2 and 3 that hold
+    # a parcel after the draw carry a finite sigma_v (before the draw they were
+    # solid rock: NaN)
+    from jaxcave import flow
+
+    cp = res.cave["caved_period"]
+    grid = np.asarray(flow.cell_markers(flow.replicate(res.states, 0)))
+    home = (cp > 0) & (grid >= 0)
+    assert home.any()
+    assert np.all(np.isnan(res.stress["sigma_v0_Pa"][cp > 0]))
+    assert np.all(np.isfinite(res.stress["sigma_v_Pa"][home]))
+    assert res.frag_report["d50_m"].shape[1] == len(inputs.periods)
     chunked = runner.run(toml, tmp_path / "chunked", progress=False, checkpoint_every=2)
     assert _csvs(chunked) == _csvs(out)
 
