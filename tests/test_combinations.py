@@ -13,7 +13,10 @@ propagation + band + native + resume, dense + surfaces + uniform + coupling +
 native + resume, dense + propagation + band + coupling + resume (the cave, the
 coupled stress/fragmentation state and the checkpoint meet there). 11 rows instead
 of 144: a failure of two features together shows in a pair; a full product would
-cost 144 simulations and their compilations. Every cell of the product runs (none
+cost 144 simulations and their compilations. At about 30 s of CPU a row
+(compilation included, 2-core dev machine) the design does not fit the default
+suite's budget: ``DEFAULT``, three rows that take every level of every factor, runs
+there, the whole design with ``-m slow``. Every cell of the product runs (none
 is refused: ``REFUSED`` is empty, and each row asserts it runs), so the one-line
 refusal check applies to nothing today; it is kept so a refusal added later must
 be listed here with its reason.
@@ -39,6 +42,11 @@ import pytest
 from jaxcave import flow, runner
 from jaxcave.runner._checkpoint import Checkpoint, run_identity
 
+
+def _ids(row):
+    return "-".join(row)
+
+
 FACTORS = {
     "model": ("dense", "sparse"),
     "cave": ("none", "surfaces", "propagation"),
@@ -54,13 +62,24 @@ ROWS = [
     ("dense", "propagation", "band", "on", "jax", "resume"),
     ("dense", "none", "none", "off", "jax", "resume"),
     ("sparse", "none", "uniform", "on", "native", "whole"),
-    ("dense", "surfaces", "uniform", "off", "jax", "whole"),
+    ("dense", "none", "uniform", "off", "jax", "whole"),
     ("dense", "propagation", "none", "off", "native", "whole"),
     ("dense", "none", "band", "off", "jax", "whole"),
     ("dense", "surfaces", "band", "off", "jax", "whole"),
     ("dense", "propagation", "uniform", "off", "jax", "whole"),
 ]
 REFUSED: dict = {}  # row -> the one-line refusal expected (none today)
+# the rows of the default suite (about 30 s of CPU a row on the 2-core dev machine,
+# compilation included): the two risky sparse rows and a dense one, which between
+# them take every level of every factor; the others run with ``-m slow``
+DEFAULT = {ROWS[0], ROWS[1], ROWS[6]}
+
+
+def _params(rows):
+    return [
+        pytest.param(r, id=_ids(r), marks=() if r in DEFAULT else pytest.mark.slow)
+        for r in rows
+    ]
 
 
 def test_design_covers_every_pair():
@@ -69,10 +88,9 @@ def test_design_covers_every_pair():
         seen = {(r[a], r[b]) for r in ROWS}
         want = set(itertools.product(FACTORS[names[a]], FACTORS[names[b]]))
         assert seen == want, (names[a], names[b], want - seen)
-
-
-def _ids(row):
-    return "-".join(row)
+    # the default suite's rows take every level of every factor
+    for i, name in enumerate(names):
+        assert {r[i] for r in DEFAULT} == set(FACTORS[name]), name
 
 
 _DENSE_COUPLING = """
@@ -215,7 +233,7 @@ def _same(a, b):
         assert np.array_equal(x, y, equal_nan=x.dtype.kind in "fc")
 
 
-@pytest.mark.parametrize("row", ROWS, ids=_ids)
+@pytest.mark.parametrize("row", _params(ROWS))
 def test_combination(tmp_path_factory, row):
     assert row not in REFUSED  # every combination runs today
     res, out, again = _run(tmp_path_factory, row)
@@ -284,7 +302,7 @@ def test_combination(tmp_path_factory, row):
 # here. Remove the xfail when seams-hod's branch is merged (not strict: a row
 # where the two happen to agree must not fail the suite meanwhile).
 @pytest.mark.xfail(strict=False, reason="one HOD: seams-hod's fix (issue 23 item 2)")
-@pytest.mark.parametrize("row", [r for r in ROWS if r[2] != "none"], ids=_ids)
+@pytest.mark.parametrize("row", _params([r for r in ROWS if r[2] != "none"]))
 def test_one_hod_across_rule_and_summary(tmp_path_factory, row):
     res, out, _ = _run(tmp_path_factory, row)
     plan = res.inputs.draw_control
