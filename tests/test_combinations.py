@@ -272,7 +272,8 @@ def test_combination(tmp_path_factory, row):
             for r in csv.DictReader(f):
                 for k in ("carried_t", "carried_in_t", "target_t"):
                     v = abs(float(r[k]))
-                    assert v == 0 or v >= 1e-6, (k, r[k])  # no float noise
+                    # no float noise (a residue of the rule's sums prints as 0)
+                    assert v == 0 or v > 1e-9 * asked, (k, r[k])
 
     summary = json.loads((out / "summary.json").read_text())
     if row[1] != "none":

@@ -109,9 +109,11 @@ def draw_control_note(inputs) -> str:
     """One line: what the rule did to the schedule (for ``jaxcave check``/``run``)."""
     plan, spec = inputs.draw_control, inputs.scenario.draw_control
     req, given = plan["requested_t"].sum(), plan["given_t"].sum()
+    carried = plan["carried_t"][-1]
+    carried = 0.0 if abs(carried) <= 1e-9 * abs(req) else carried  # float residue
     return (
         f"[draw_control] strategy {spec.strategy!r}: {req:.6g} t requested, the "
-        f"rule gives {given:.6g} t, {round(plan['carried_t'][-1], 6) + 0.0:.6g} t "
+        f"rule gives {given:.6g} t, {carried:.6g} t "
         "carried after the last period (draw_control_report.csv)"
     )
 

@@ -130,6 +130,7 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     files = [write_csv(stage / REPORT, cols)]
 
     # per period
+    scale = plan["requested_t"].sum()  # balances: residues below 1e-9 of it are 0
     iso = np.where(np.nan_to_num(ui, nan=-1.0) >= spec.isolated_ui, drawn, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         iso_pct = 100.0 * iso.sum(2) / drawn.sum(2)  # (R, P)
@@ -138,10 +139,10 @@ def write_draw_control(result, stage: Path) -> list[Path]:
             stage / PERIODS,
             {
                 "period": list(inp.periods),
-                "target_t": balance_t(plan["target_t"]),
-                "carried_in_t": balance_t(plan["carried_in_t"]),
-                "given_t": balance_t(plan["given_t"].sum(1)),
-                "carried_t": balance_t(plan["carried_t"]),
+                "target_t": balance_t(plan["target_t"], scale),
+                "carried_in_t": balance_t(plan["carried_in_t"], scale),
+                "given_t": balance_t(plan["given_t"].sum(1), scale),
+                "carried_t": balance_t(plan["carried_t"], scale),
                 "drawn_t": _nanmean(drawn.sum(2)),
                 "isolated_pct": _nanmean(iso_pct),
             },
@@ -195,9 +196,9 @@ def write_draw_control(result, stage: Path) -> list[Path]:
         "tonnes_per_m": dict(zip(names, map(float, tpm), strict=True)),
         "column_t": dict(zip(names, map(float, plan["column_t"]), strict=True)),
         "totals_t": {
-            "requested": float(balance_t(plan["requested_t"].sum())),
-            "given": float(balance_t(plan["given_t"].sum())),
-            "carried_after_last_period": float(balance_t(plan["carried_t"][-1])),
+            "requested": float(plan["requested_t"].sum()),
+            "given": float(plan["given_t"].sum()),
+            "carried_after_last_period": float(balance_t(plan["carried_t"][-1], scale)),
             "drawn_mean": float(drawn.sum((1, 2)).mean()),
             "owed_by_the_simulator_mean": float(owed.mean()),
         },
@@ -228,11 +229,13 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     return files
 
 
-def balance_t(x):
-    """Tonnes of a balance as reported: rounded to the gram (1e-6 t), so the
-    rule's float residues (a carried -7.3e-12 t) print as 0; the plan itself
-    keeps its floats (round at the report, not in the state)."""
-    return np.round(np.asarray(x, float), 6) + 0.0  # + 0.0: no -0
+def balance_t(x, scale):
+    """Tonnes of a balance as reported: a residue below 1e-9 of ``scale`` (the
+    tonnes requested over the run), a float rounding of the rule's sums (a carried
+    -7.3e-12 t), is 0; every other value is kept as it is, so the balances still
+    add up. The plan keeps its floats (round at the report, not in the state)."""
+    x = np.asarray(x, float)
+    return np.where(np.abs(x) <= 1e-9 * abs(float(scale)), 0.0, x) + 0.0
 
 
 def _laubscher(inp, result, drawn, plan, spec) -> dict:

@@ -277,6 +277,7 @@ def drawpoint_summary(
 
     # (R, P, D): the column at the end of each period (a [cave] run's grows)
     col_p, height_p = cave_columns(inputs, caved_period, P, columns)
+    col_p, height_p = (np.broadcast_to(a, (R, P, D)) for a in (col_p, height_p))
     col, height = col_p[:, -1].mean(axis=0), height_p[:, -1].mean(axis=0)
     tbm = np.asarray(hist.tonnes_by_material, float)
     dil_t = tbm[..., list(inputs.diluent_ids)].sum(axis=-1)
@@ -362,8 +363,8 @@ def drawpoint_summary(
         )
     per = dict(q)
     per["hod_pct_by_period"] = hod_by_period
-    per["column_t_by_period"] = np.broadcast_to(col_p, (R, P, D))
-    per["column_height_m_by_period"] = np.broadcast_to(height_p, (R, P, D))
+    per["column_t_by_period"] = col_p
+    per["column_height_m_by_period"] = height_p
     return DrawpointSummary(cols, per, col, height, definition)
 
 
