@@ -173,17 +173,97 @@ def test_too_many_shapes_and_a_bad_period_label_are_one_line_errors(tmp_path):
     assert "\n" not in str(e.value)
 
 
-def test_cave_with_coupling_or_checkpoints_is_refused(tmp_path):
-    toml = _scenario(tmp_path, _THREE)
-    text = toml.read_text()
-    toml.write_text(text.replace("[cave]", "[coupling]\nperiod_days = 30\n\n[cave]"))
-    with pytest.raises(ScenarioError, match="cannot be combined with") as e:
-        runner.load_scenario(toml)
-    assert e.value.field == "cave"
-    toml.write_text(text)
-    with pytest.raises(ScenarioError, match="checkpoints do not cover"):
-        runner.run(toml, tmp_path / "out", checkpoint_every=1, progress=False)
-    assert not (tmp_path / "out").exists()
+def _csvs(out):
+    return {p.name: p.read_text() for p in out.iterdir() if p.suffix == ".csv"}
+
+
+def test_cave_run_interrupted_resumes_bit_for_bit(tmp_path, monkeypatch):
+    """A [cave] run in chunks of 2 periods, interrupted in its second chunk and
+    resumed, writes byte for byte the reports of the uninterrupted run (cave
+    report included)."""
+    from jaxcave import _cli
+    from jaxcave.flow import _cave as C
+    from jaxcave.runner._checkpoint import Checkpoint, checkpoint_dir
+
+    toml = _scenario(tmp_path, _THREE, figures=False, fields=False, replicates=2)
+    base = ["run", str(toml), "--no-progress"]
+    whole = tmp_path / "whole"
+    assert _cli.main([*base, "--out", str(whole)]) == 0
+    out = tmp_path / "out"
+    real = C.simulate_cave_ensemble
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(C, "simulate_cave_ensemble", flaky)
+    assert _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"]) == 130
+    head = Checkpoint(out, 1, {}).header()
+    assert head["periods_done"] == 2 and head["identity"]["run"] == "flow+cave"
+    calls.clear()
+    monkeypatch.setattr(C, "simulate_cave_ensemble", real)
+    rc = _cli.main([*base, "--out", str(out), "--resume", "--checkpoint-every", "2"])
+    assert rc == 0
+    assert _csvs(out) == _csvs(whole)  # byte for byte, cave_report.csv included
+    assert not checkpoint_dir(out).exists()
+
+
+_COUPLING = """[coupling]
+period_days = 30
+
+[coupling.stress]
+interval = 1
+
+[coupling.fragmentation]
+alpha = 0.002
+beta = 1.0
+ucs = 0.2
+
+[coupling.fragmentation.psd.ore]
+d10 = 0.3
+d50 = "MeanDia"
+
+[coupling.fragmentation.psd.waste]
+d10 = 0.1
+d50 = "MeanDia"
+
+"""
+
+
+def test_cave_with_coupling_grows_the_cave_under_stress_and_fragmentation(tmp_path):
+    """[cave] with [coupling]: the surveyed cave grows as in the flow-only cave run
+    (shapes do not depend on the draw), the stress after the draw is read on the
+    blocks caved during the run, fragmentation reports every period, and a
+    checkpointed coupled cave run writes the uninterrupted one's reports."""
+    toml = _scenario(tmp_path, _THREE, figures=False, fields=False)
+    toml.write_text(toml.read_text().replace("[cave]", _COUPLING + "[cave]"))
+    inputs = runner.build_inputs(runner.load_scenario(toml))
+    res = runner.simulate_scenario(inputs, progress=False)
+    out = runner.write_outputs(res, tmp_path / "out")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["cave"]["parcels_conserved"] is True
+    assert s["cave"]["caved_cells_per_period"][:3] == [0.0, 120.0, 120.0]
+    with open(out / "cave_report.csv") as fh:
+        back = [float(r["cave_back_elevation_m"]) for r in csv.DictReader(fh)
+                if r["drawpoint"] == "DP2"]  # fmt: skip
+    assert back[:3] == [512.0, 516.0, 520.0]
+    # stress on the grown cave: the cells caved before periods 2 and 3 that hold
+    # a parcel after the draw carry a finite sigma_v (before the draw they were
+    # solid rock: NaN)
+    from jaxcave import flow
+
+    cp = res.cave["caved_period"]
+    grid = np.asarray(flow.cell_markers(flow.replicate(res.states, 0)))
+    home = (cp > 0) & (grid >= 0)
+    assert home.any()
+    assert np.all(np.isnan(res.stress["sigma_v0_Pa"][cp > 0]))
+    assert np.all(np.isfinite(res.stress["sigma_v_Pa"][home]))
+    assert res.frag_report["d50_m"].shape[1] == len(inputs.periods)
+    chunked = runner.run(toml, tmp_path / "chunked", progress=False, checkpoint_every=2)
+    assert _csvs(chunked) == _csvs(out)
 
 
 def test_bundled_growing_cave_scenario_loads():

@@ -109,10 +109,12 @@ def draw_control_note(inputs) -> str:
     """One line: what the rule did to the schedule (for ``jaxcave check``/``run``)."""
     plan, spec = inputs.draw_control, inputs.scenario.draw_control
     req, given = plan["requested_t"].sum(), plan["given_t"].sum()
+    carried = plan["carried_t"][-1]
+    carried = 0.0 if abs(carried) <= 1e-9 * abs(req) else carried  # float residue
     return (
         f"[draw_control] strategy {spec.strategy!r}: {req:.6g} t requested, the "
-        f"rule gives {given:.6g} t, {plan['carried_t'][-1]:.6g} t carried after "
-        "the last period (draw_control_report.csv)"
+        f"rule gives {given:.6g} t, {carried:.6g} t "
+        "carried after the last period (draw_control_report.csv)"
     )
 
 
