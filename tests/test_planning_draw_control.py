@@ -234,3 +234,106 @@ def test_controlled_scan_closes_an_exhausted_drawpoint():
         rtol=1e-12,
     )
     assert float(fs.owed[0]) == 0.0
+
+
+def test_band_hand_worked_line_of_three():
+    """A - B - C in a line (A, C both neighbours of B only), 100 t/m each, band
+    2 m, B's rate 100 t (1 m) per period, A and C unlimited. By hand: B can reach
+    1 m, so A and C can reach 1 + 2 = 3 m (300 t). Asked 900 t: 300, 100, 300
+    given, 200 carried. Asked 400 t: equal HOD advance lambda with 2 min(3,
+    lambda) + 1 = 4 -> lambda = 1.5 m: 150, 100, 150. The old rule (band from the
+    start-of-period HODs) gave 200, 100, 200 for the first."""
+    nb = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], bool)
+    ctrl = pl.DrawControl(
+        1e3, np.full(3, 100.0), np.array([np.inf, 100.0, np.inf]), None,
+        pl.UniformityBand(2.0, nb),
+    )  # fmt: skip
+    st = pl.init_draw_control(ctrl)
+    given, nxt, info = pl.draw_rule(900.0, st, ctrl)
+    np.testing.assert_allclose(np.asarray(given), [300.0, 100.0, 300.0], rtol=1e-12)
+    assert float(nxt.carried_t) == pytest.approx(200.0, rel=1e-12)
+    assert [pl.LIMIT_NAMES[k] for k in np.asarray(info.limit)] == [
+        "band", "rate", "band",
+    ]  # fmt: skip
+    given, _, _ = pl.draw_rule(400.0, st, ctrl)
+    np.testing.assert_allclose(np.asarray(given), [150.0, 100.0, 150.0], rtol=1e-12)
+    # over two periods B (the slow one) holds A and C within 2 m of it: 2 m and 4 m
+    sched, info, _ = pl.plan_schedule(jnp.full(2, 900.0), ctrl)
+    np.testing.assert_allclose(np.asarray(info.hod_m)[-1], [4.0, 2.0, 4.0])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_levelfill_matches_bisection(seed):
+    """Fill to a common level: against bisection on the level."""
+    rng = np.random.default_rng(seed)
+    D = 9
+    w = rng.uniform(0, 3, D) * (rng.random(D) > 0.2)
+    lev = rng.uniform(0, 10, D)
+    cap = rng.uniform(0, 100, D)
+    cap[rng.integers(D)] = np.inf
+    total = rng.uniform(0, 400)
+
+    def f(L):
+        return np.where(w > 0, np.clip(w * (L - lev), 0, cap), 0.0)
+
+    lo, hi = 0.0, 1.0
+    while f(hi).sum() < total and hi < 1e12:
+        hi *= 2
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid).sum() < total else (lo, mid)
+    got = np.asarray(pl.levelfill(total, w, lev, cap))
+    np.testing.assert_allclose(got, f(hi), rtol=1e-9, atol=1e-8)
+    assert got.sum() == pytest.approx(min(total, cap[w > 0].sum()), rel=1e-12)
+    # the lowest first: nothing to a drawpoint whose level is above the fill's
+    assert np.all(got[(w > 0) & (lev >= hi)] == 0)
+
+
+def test_band_does_not_cap_the_advance():
+    """Neighbours that can all advance advance together: with 3 m per period of
+    room under the rate and a 0.5 m band, every drawpoint of an equal layout
+    advances 3 m per period, not 0.5 m (the old rule's rate cap)."""
+    xy, nb = _layout(4, 3)
+    D = len(xy)
+    ctrl = pl.DrawControl(1e3, np.full(D, 100.0), 300.0, None,
+                          pl.UniformityBand(0.5, nb))  # fmt: skip
+    sched, info, final = pl.plan_schedule(jnp.full(5, 300.0 * D), ctrl)
+    np.testing.assert_allclose(np.asarray(sched), 300.0, rtol=1e-12)
+    assert float(final.carried_t) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_band_invariant_with_sequenced_opening(seed):
+    """Random tonnes per m, rates, HOD limits and openings: at the end of each
+    period live neighbours that started it within the band end within it, and a
+    drawpoint that started above the band over a live neighbour either did not
+    advance or ended within the band of it."""
+    rng = np.random.default_rng(seed)
+    xy, nb = _layout(4, 3)
+    D, P, band = len(xy), 20, 1.0
+    tpm = rng.uniform(50, 150, D)
+    ctrl = pl.DrawControl(
+        rng.uniform(6, 15, D), tpm, rng.uniform(50, 400, D),
+        rng.integers(0, 6, D), pl.UniformityBand(band, nb),
+    )  # fmt: skip
+    targets = rng.uniform(500, 3000, P)
+    st = pl.init_draw_control(ctrl)
+    nbs = np.asarray(ctrl.strategy.neighbours)
+    rule = jax.jit(pl.draw_rule)
+    waited = 0
+    for p in range(P):
+        h0 = np.asarray(st.drawn_t) / tpm
+        live = (np.asarray(ctrl.open_period) <= p) & (
+            np.asarray(st.drawn_t) < np.asarray(ctrl.hod_limit_m) * tpm * (1 - 1e-12)
+        )
+        given, st, info = rule(targets[p], st, ctrl)
+        h1 = np.asarray(info.hod_m)
+        for a in range(D):
+            for b in range(D):
+                if not (nbs[a, b] and live[a] and live[b]):
+                    continue
+                if h1[a] > h0[a] + 1e-12:
+                    assert h1[a] - h1[b] <= band + 1e-9, (p, a, b)
+                elif h0[a] - h0[b] > band:
+                    waited += 1
+    assert waited > 0  # the case of a drawpoint waiting for a neighbour occurs

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxcave import runner
-from jaxcave.runner._draw_control import tributary_tonnes
+from jaxcave.runner._draw_column import run_draw_columns
 
 
 def _with(toml, text):
@@ -103,7 +103,7 @@ def test_run_over_the_limits_carries_and_reports_the_excess(quiet_demo, tmp_path
     )
     out = runner.run(toml, tmp_path / "out", replicates=2, progress=False)
     inp = runner.build_inputs(runner.load_scenario(toml))
-    tpm, _ = tributary_tonnes(inp.block_model, inp.drawpoints)
+    tpm = run_draw_columns(inp).tonnes_per_m
     cell_t = float(np.asarray(inp.block_model.cell_tonnes).max())
     with open(out / "draw_control_report.csv") as f:
         rows = list(csv.DictReader(f))
@@ -132,10 +132,25 @@ def test_run_over_the_limits_carries_and_reports_the_excess(quiet_demo, tmp_path
     s = json.loads((out / "draw_control.json").read_text())
     tot = s["totals_t"]
     assert tot["requested"] == pytest.approx(3060.0)
-    assert tot["requested"] == pytest.approx(tot["given"] + carried[-1], rel=1e-12)
+    # the report rounds balances to 1e-6 t (no float noise), so the identities
+    # hold to the rounding of the terms: 1e-6 t each
+    assert tot["requested"] == pytest.approx(tot["given"] + carried[-1], abs=2e-6)
     assert tot["given"] == pytest.approx(
-        tot["drawn_mean"] + tot["owed_by_the_simulator_mean"], rel=1e-12
+        tot["drawn_mean"] + tot["owed_by_the_simulator_mean"], abs=2e-6
     )
+    assert tot["shortfall_against_schedule_mean"] == pytest.approx(
+        tot["requested"] - tot["drawn_mean"], abs=2e-6
+    )
+    for k, v in tot.items():  # rounded at the report: at most 6 decimals
+        assert round(v, 6) == v, k
+    # the periods table: the schedule's tonnes, the rule's, the tonnes drawn and
+    # the shortfall against the schedule, side by side
+    asked = np.array([float(r["requested_t"]) for r in per])
+    drawn_p = np.array([float(r["drawn_t"]) for r in per])
+    short = np.array([float(r["shortfall_t"]) for r in per])
+    np.testing.assert_allclose(asked, get["requested_t"].sum(1), atol=1e-6)
+    np.testing.assert_allclose(short, asked - drawn_p, atol=2e-6)
+    assert short.sum() > 0  # the limits refuse part of what the schedule asks
     assert sorted(s["tonnes_per_m"]) == sorted(names)
     # Laubscher's Eq. 2.5 on the run, with its inputs (or why not)
     lb = s["dilution_entry_pct"]["laubscher_eq_2_5"]
@@ -148,6 +163,8 @@ def test_run_over_the_limits_carries_and_reports_the_excess(quiet_demo, tmp_path
         dr = list(csv.DictReader(f))
     sched = np.array([float(r["scheduled_t"]) for r in dr]).reshape(P, D)
     np.testing.assert_allclose(sched, get["given_t"])
+    req = np.array([float(r["requested_t"]) for r in dr]).reshape(P, D)
+    np.testing.assert_allclose(req, get["requested_t"])
     summary = json.loads((out / "summary.json").read_text())
     assert "draw_control.json" in summary["files"]
     assert any(n.startswith("[draw_control] strategy") for n in summary["notes"])

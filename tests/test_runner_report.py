@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from jaxcave import flow, runner
+from jaxcave.runner._draw_column import default_tributary_radius, draw_columns
 
 SPARSE = Path(__file__).parent / "data" / "sparse"
 
@@ -34,7 +35,7 @@ def idle_dp_run(tmp_path_factory):
     ]
     (d / "sparse_schedule.csv").write_text("\n".join(sched) + "\n")
     sc = runner.load_scenario(d / "sparse.toml")
-    sc = dataclasses.replace(sc, replicates=2, column_width_m=12.0)
+    sc = dataclasses.replace(sc, replicates=2, tributary_radius_m=6.0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         out = runner.run(sc, d.parent / "out", progress=False)
@@ -54,13 +55,16 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
     sc, out, _ = idle_dp_run
     inp = runner.build_inputs(sc)
     res = runner.simulate_scenario(inp, progress=False)
-    # column_width_m = 12 m on 4 m cells: one cell either side of the footprint
-    col = flow.draw_column_tonnes(inp.block_model, inp.drawpoints, half_width=1)
+    # the one draw column (hand-checked in test_runner_draw_column.py), with the
+    # scenario's edge rule of 6 m
+    dc = draw_columns(inp.block_model, inp.drawpoints, radius_m=6.0,
+                      diluent=inp.diluent_ids)  # fmt: skip
+    col = dc.column_t
     full = json.loads((out / "summary.json").read_text())
     assert full["backend"] == "jax"  # the kernel that ran (the default)
     s = full["drawpoint_summary"]
-    assert s["column_half_width_cells"] == 1 and s["column_width_m"] == 12.0
-    assert s["column_width_from"] == "[dilution] column_width_m"
+    assert s["tributary_radius_m"] == 6.0
+    assert s["tributary_radius_from"] == "[drawpoints] tributary_radius_m"
     rows = {r["drawpoint"]: r for r in _read(out / "drawpoint_summary.csv")}
     dil = list(inp.diluent_ids)
     for d, name in enumerate(inp.drawpoints.names):
@@ -74,6 +78,9 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
         hod = 100 * t / col[d]
         assert float(r["tonnes_mean"]) == pytest.approx(t.mean(), rel=1e-14)
         assert float(r["hod_pct_mean"]) == pytest.approx(hod.mean(), rel=1e-13)
+        hod_m = t / dc.tonnes_per_m[d]
+        assert float(r["hod_m_mean"]) == pytest.approx(hod_m.mean(), rel=1e-13)
+        assert float(r["tonnes_per_m"]) == pytest.approx(dc.tonnes_per_m[d], rel=1e-14)
         assert float(r["hod_pct_p90"]) == pytest.approx(
             np.percentile(hod, 90), rel=1e-13
         )
@@ -85,12 +92,11 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
             )
 
 
-def test_default_column_width_from_the_drawpoint_spacing():
+def test_default_tributary_radius_from_the_drawpoint_spacing():
     inp = runner.build_inputs(runner.load_scenario(runner.bundled_scenario_path()))
-    hw, how = runner._report.column_half_width(inp)
-    # bundled drawpoints: nearest neighbours 6, 4, 6, 4 m apart -> median 5 m,
-    # 2.5 cells of 2 m -> half-width 1 cell (a 6 m column)
-    assert hw == 1 and "5 m" in how
+    r, how = default_tributary_radius(inp.drawpoints, inp.table.cell_size_m)
+    # bundled drawpoints: nearest neighbours 6, 4, 6, 4 m apart -> median 5 m
+    assert r == 5.0 and how.startswith("default")
 
 
 def test_backend_from_the_scenario_and_the_command_line(tmp_path, monkeypatch):

@@ -357,15 +357,22 @@ def test_turned_export_runs_like_the_unturned_one(sparse_run, tmp_path):
     assert any("bearing 30 deg" in n for n in s["notes"])
 
 
-def test_column_width_must_be_positive(tmp_path):
+def test_column_width_is_refused_and_tributary_radius_must_be_positive(tmp_path):
+    # the draw column is the tributary area now (runner._draw_column), so the
+    # old square column's width is refused with a pointer to the edge rule
     import shutil
 
     d = tmp_path / "sc"
     shutil.copytree(SPARSE, d)
     toml = (d / "sparse.toml").read_text()
     (d / "sparse.toml").write_text(
-        toml.replace('diluent = ["CAP"]', 'diluent = ["CAP"]\ncolumn_width_m = -4')
+        toml.replace('diluent = ["CAP"]', 'diluent = ["CAP"]\ncolumn_width_m = 12')
     )
-    with pytest.raises(ValueError, match=r"'dilution.column_width_m'.*> 0") as e:
+    with pytest.raises(ValueError, match=r"'dilution.column_width_m'.*no longer") as e:
         runner.load_scenario(d / "sparse.toml")
-    assert str(e.value).startswith(str(d / "sparse.toml")) and "-4" in str(e.value)
+    assert str(e.value).startswith(str(d / "sparse.toml"))
+    assert "tributary_radius_m" in str(e.value) and "\n" not in str(e.value)
+    (d / "sparse.toml").write_text(toml + "\n[drawpoints]\ntributary_radius_m = -4\n")
+    with pytest.raises(ValueError, match=r"'drawpoints.tributary_radius_m'.*> 0") as e:
+        runner.load_scenario(d / "sparse.toml")
+    assert "-4" in str(e.value)

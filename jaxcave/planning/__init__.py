@@ -38,6 +38,7 @@ from ._draw_control import (
     controlled_scan,
     draw_rule,
     init_draw_control,
+    levelfill,
     open_periods_from_schedule,
     plan_schedule,
     waterfill,
@@ -116,4 +117,5 @@ __all__ = [
     "uniformity_index",
     "uniformity_table_provenance",
     "waterfill",
+    "levelfill",
 ]

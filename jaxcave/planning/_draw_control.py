@@ -18,6 +18,7 @@ exactly by sorting the levels at which drawpoints saturate)::
     tonnes_d = min(cap_d, lambda w_d),   sum_d tonnes_d = min(T, sum_d cap_d)
     cap_d    = min(max_rate_d, hod_limit_d * tonnes_per_m_d - drawn_d, band_d)
 
+(``band_d``: strategy ``UniformityBand`` only, below)
 and ``T - sum_d tonnes_d`` is carried to the next period. ``drawn_d`` counts the
 tonnes given so far (what the simulator draws plus what it still owes: the flow
 kernel draws whole cells and carries the rest, so the HOD it reports is within
@@ -25,10 +26,27 @@ half a cell of this one).
 
 Strategies: :class:`Uniform` (equal shares over every drawpoint),
 :class:`Sequenced` (equal shares over the drawpoints opened so far, in the order
-of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, and no
-drawpoint may get ahead of the lowest HOD of its active neighbours by more than
-``band_m``) and :class:`Scheduled` (shares in proportion to a requested split,
-e.g. a schedule's row).
+of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, equal HOD
+advance, and live neighbours kept within ``band_m`` of each other's HOD at the
+end of the period) and :class:`Scheduled` (shares in proportion to a requested
+split, e.g. a schedule's row).
+
+The band is a limit on the HOD *difference* between live neighbours, not on
+the advance: drawpoints advance together as far as their other caps (maximum
+rate, HOD limit) allow. How it is solved, exactly, in one pass: with ``u_d =
+hod_d + min(max_rate_d, hod_room_d) / tonnes_per_m_d`` the highest HOD each
+drawpoint could reach this period, the highest band-feasible HODs are the
+closure ``hod*_d = min_i (u_i + band_m * hops(d, i))`` over the graph of live
+neighbours (a shortest-path relaxation, iterated to its fixed point); the band
+cap is ``(hod*_d - hod_d) * tonnes_per_m_d`` (0 for a drawpoint already more
+than the band above a neighbour that cannot catch up). The period's tonnes then
+fill the HODs to a common level ``L`` (the lowest drawpoints first, as in a
+uniform-HOD draw; :func:`levelfill`), so every drawpoint ends at
+``max(hod_d, min(hod*_d, L))``. For two live neighbours ``p, i`` where ``p``
+advanced, ``HOD_p - HOD_i <= min(hod*_p, L) - min(hod*_i, L) <= band_m``, since
+``hod*`` is band-feasible: the band holds at the end of every period, and a
+drawpoint that started more than the band above a neighbour (one just opened)
+waits until the neighbour has caught up.
 """
 
 from __future__ import annotations
@@ -57,6 +75,7 @@ __all__ = [
     "plan_schedule",
     "controlled_scan",
     "waterfill",
+    "levelfill",
     "open_periods_from_schedule",
 ]
 
@@ -76,8 +95,14 @@ class AbstractStrategy(eqx.Module):
         """Share weights (D,) (>= 0)."""
         return jnp.ones_like(state.drawn_t)
 
-    def cap(self, control, state, eligible) -> Array:
-        """The strategy's own cap on this period's tonnes (D,)."""
+    def share(self, total, weights, cap, control, state) -> Array:
+        """The period's ``total`` shared under ``cap`` (D,): weighted
+        water-filling (:func:`waterfill`)."""
+        return waterfill(total, weights, cap)
+
+    def cap(self, control, state, eligible, other_cap=None) -> Array:
+        """The strategy's own cap on this period's tonnes (D,); ``other_cap``:
+        each drawpoint's room under the maximum rate and the HOD limit."""
         return jnp.full_like(state.drawn_t, jnp.inf)
 
 
@@ -95,11 +120,13 @@ class Sequenced(AbstractStrategy):
 
 
 class UniformityBand(AbstractStrategy):
-    """Sequenced opening, and neighbours kept within a band of HOD: after the
-    period, no drawpoint's HOD exceeds the lowest HOD of its active neighbours
-    (at the start of the period) by more than ``band_m``. Since HODs only grow,
-    two active neighbours then never differ by more than ``band_m`` once they
-    are within it. A neighbour counts while it is open and not closed.
+    """Sequenced opening, equal HOD advance, and a uniformity band: at the end
+    of the period no live drawpoint's HOD exceeds a live neighbour's by more
+    than ``band_m`` (where the two started the period within it; see the module
+    docstring for the exact solution). The band does not cap the advance: the
+    drawpoints advance together until the maximum rate or the HOD limit of one
+    of them holds its neighbours back. A neighbour counts while it is open and
+    not closed.
 
     Attributes:
         band_m: the band, m (> 0).
@@ -118,15 +145,42 @@ class UniformityBand(AbstractStrategy):
         nb = np.asarray(neighbours, bool)
         if nb.ndim != 2 or nb.shape[0] != nb.shape[1]:
             raise ValueError(f"neighbours: expected (D, D) booleans, got {nb.shape}")
-        self.neighbours = jnp.asarray(nb & ~np.eye(nb.shape[0], dtype=bool))
+        nb = nb & ~np.eye(nb.shape[0], dtype=bool)
+        self.neighbours = jnp.asarray(nb | nb.T)  # the band is symmetric
 
-    def cap(self, control, state, eligible):
-        hod = state.drawn_t / control.tonnes_per_m
-        live = eligible & ~_closed(control, state)
+    def weights(self, control, state, request):
+        # HOD per tonne: tonnes in proportion to tonnes per metre
+        return control.tonnes_per_m
+
+    def share(self, total, weights, cap, control, state):
+        return levelfill(total, weights, state.drawn_t / control.tonnes_per_m, cap)
+
+    def cap(self, control, state, eligible, other_cap=None):
+        tpm = control.tonnes_per_m
+        hod = state.drawn_t / tpm
         big = jnp.asarray(jnp.inf, hod.dtype)
-        low = jnp.min(jnp.where(self.neighbours & live[None, :], hod[None, :], big), 1)
-        room = (low + self.band_m - hod) * control.tonnes_per_m
-        return jnp.maximum(room, 0.0)  # inf where no live neighbour
+        base = big if other_cap is None else other_cap
+        live = eligible & ~_closed(control, state)
+        u = jnp.where(live, hod + base / tpm, big)
+        edge = self.neighbours & live[:, None] & live[None, :]
+
+        def relax(h):
+            via = jnp.min(jnp.where(edge, h[None, :] + self.band_m, big), axis=1)
+            return jnp.minimum(h, via)
+
+        def cond(c):
+            h, prev, n = c
+            return jnp.any(h != prev) & (n < h.shape[0])
+
+        def body(c):
+            h, _, n = c
+            return relax(h), h, n + 1
+
+        # at most D - 1 relaxations reach the fixed point (shortest paths)
+        hstar, _, _ = jax.lax.while_loop(cond, body, (relax(u), u, jnp.int32(0)))
+        room = jnp.maximum(hstar - hod, 0.0) * tpm
+        # where the band does not lower the reachable HOD it binds nothing
+        return jnp.where(live & (hstar < u), room, big)
 
 
 class Scheduled(AbstractStrategy):
@@ -297,6 +351,47 @@ def waterfill(total: ArrayLike, weights: ArrayLike, cap: ArrayLike) -> Array:
     return jnp.where(pos, jnp.minimum(cs, lam_star * ws), 0.0)
 
 
+def levelfill(
+    total: ArrayLike, weights: ArrayLike, level: ArrayLike, cap: ArrayLike
+) -> Array:
+    """``x_d = clip(w_d (L - level_d), 0, cap_d)`` with ``sum x = min(total,
+    sum_{w>0} cap)``: fill to a common level ``L`` from each drawpoint's own
+    ``level_d`` (for the band: HOD m, with ``w`` the tonnes per metre, so the
+    lowest HODs are drawn first), exact. ``sum x`` is piecewise linear in ``L``
+    with breaks where a drawpoint starts (``level_d``) or saturates (``level_d +
+    cap_d / w_d``); ``L`` is interpolated on the segment that holds the total.
+    Drawpoints of weight 0 get nothing. Pure, jit-able."""
+    w = jnp.asarray(weights)
+    dt = w.dtype
+    c = jnp.maximum(jnp.asarray(cap, dt), 0.0)
+    o = jnp.asarray(level, dt)
+    pos = (w > 0) & (c > 0)
+    ws = jnp.where(pos, w, 1.0)
+    big = jnp.asarray(jnp.inf, dt)
+    lo = jnp.where(pos, o, big)
+    hi = jnp.where(pos, o + c / ws, big)
+    room = jnp.sum(jnp.where(pos, c, 0.0))
+    T = jnp.minimum(jnp.maximum(jnp.asarray(total, dt), 0.0), room)
+
+    def filled(L):  # tonnes below level(s) L (..., 1) -> (...)
+        x = jnp.minimum(c, ws * jnp.maximum(L - lo, 0.0))
+        return jnp.sum(jnp.where(pos & (L >= lo), x, 0.0), axis=-1)
+
+    bps = jnp.concatenate([lo, hi])
+    bps = jnp.where(jnp.isfinite(bps), bps, jnp.nan)
+    fb = filled(jnp.where(jnp.isnan(bps), 0.0, bps)[:, None])
+    below = jnp.where(jnp.isnan(bps) | (fb > T), -big, bps)
+    Lb = jnp.max(below)  # the last break not past the total
+    Lb = jnp.where(jnp.isfinite(Lb), Lb, jnp.min(jnp.where(pos, o, big)))
+    slope = jnp.sum(jnp.where(pos & (lo <= Lb) & (hi > Lb), ws, 0.0))
+    step = jnp.where(slope > 0, (T - filled(Lb)) / jnp.where(slope > 0, slope, 1.0),
+                     0.0)  # fmt: skip
+    L = Lb + step
+    x = jnp.where(pos, jnp.minimum(c, ws * jnp.maximum(L - lo, 0.0)), 0.0)
+    # every cap saturates when the total reaches the room (no level needed)
+    return jnp.where(T >= room, jnp.where(pos, c, 0.0), x)
+
+
 def draw_rule(
     target: ArrayLike, state: DrawControlState, control: DrawControl
 ) -> tuple[Array, DrawControlState, DrawInfo]:
@@ -331,12 +426,13 @@ def draw_rule(
     hod_room = jnp.maximum(
         control.hod_limit_m * control.tonnes_per_m - state.drawn_t, 0.0
     )
-    band = st.cap(control, state, elig)
-    cap = jnp.minimum(jnp.minimum(control.max_rate_t, hod_room), band)
+    other = jnp.minimum(control.max_rate_t, hod_room)
+    band = st.cap(control, state, elig, other)
+    cap = jnp.minimum(other, band)
     cap = jnp.where(elig, cap, 0.0)
     w = jnp.where(elig, st.weights(control, state, request), 0.0)
     total = total_target + state.carried_t
-    given = waterfill(total, w, cap)
+    given = st.share(total, w, cap, control, state)
     carried = total - jnp.sum(given)
     # what bound each drawpoint: the smallest of its caps, where it is saturated
     sat = given >= cap * (1.0 - 1e-12)

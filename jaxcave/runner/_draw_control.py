@@ -6,7 +6,8 @@ The rule (:func:`jaxcave.planning.plan_schedule`) turns the schedule's tonnes pe
 period into tonnes per drawpoint under the HOD limit, the maximum rate and the
 strategy; what the limits refuse is carried to the next period, and what is
 still carried after the last period is reported, never dropped. The simulator
-then draws the rule's tonnes (the report's ``scheduled_t``).
+then draws the rule's tonnes (the report's ``scheduled_t``). The tonnes per
+metre of HOD are those of the one draw column of :mod:`._draw_column`.
 """
 
 from __future__ import annotations
@@ -18,37 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import flow, planning
+from ._draw_column import run_draw_columns
 from ._errors import ScenarioError
 
-__all__ = ["apply_draw_control", "draw_control_note", "tributary_tonnes"]
-
-
-def tributary_tonnes(block_model: flow.BlockModel, drawpoints: flow.Drawpoints):
-    """Tonnes per metre of HOD and in-situ column tonnes of each drawpoint.
-
-    Each plan column is given to its nearest drawpoint (plan distance between
-    cell centres, ties to the first); a drawpoint's tonnes per metre are the
-    tonnes of its columns' granular cells on its level divided by the cell size,
-    its column tonnes those of every granular cell at or above its level.
-
-    Returns:
-        ``(tonnes_per_m (D,), column_t (D,))``.
-    """
-    nx, ny, nz = block_model.shape
-    gran = np.asarray(block_model.granular)
-    t = np.where(gran, np.asarray(block_model.cell_tonnes), 0.0)
-    first = np.asarray([fp[0] for fp in drawpoints.cells])  # (D, 3)
-    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    d2 = (ii[..., None] - first[:, 0]) ** 2 + (jj[..., None] - first[:, 1]) ** 2
-    owner = np.argmin(d2, axis=-1)  # (nx, ny)
-    D = len(drawpoints)
-    tpm, col = np.zeros(D), np.zeros(D)
-    for d in range(D):
-        k = first[d, 2]
-        m = owner == d
-        tpm[d] = t[:, :, k][m].sum() / block_model.cell_size
-        col[d] = t[:, :, k:][m].sum()
-    return tpm, col
+__all__ = ["apply_draw_control", "draw_control_note"]
 
 
 def apply_draw_control(inputs):
@@ -58,7 +32,8 @@ def apply_draw_control(inputs):
     spec = sc.draw_control
     sched = np.asarray(inputs.schedule, float)
     D = sched.shape[1]
-    tpm, col = tributary_tonnes(inputs.block_model, inputs.drawpoints)
+    columns = run_draw_columns(inputs)  # the one draw column (._draw_column)
+    tpm, col = columns.tonnes_per_m, columns.column_t
     if np.any(tpm <= 0):
         bad = [n for n, v in zip(inputs.drawpoints.names, tpm, strict=True) if v <= 0]
         raise ScenarioError(
@@ -97,6 +72,7 @@ def apply_draw_control(inputs):
         "hod_given_m": np.asarray(info.hod_m, float),
         "tonnes_per_m": tpm,
         "column_t": col,
+        "columns": columns,
         "neighbours": nb,
         "neighbour_radius_m": float(radius),
         "hod_limit_m": hod,
@@ -109,10 +85,11 @@ def draw_control_note(inputs) -> str:
     """One line: what the rule did to the schedule (for ``jaxcave check``/``run``)."""
     plan, spec = inputs.draw_control, inputs.scenario.draw_control
     req, given = plan["requested_t"].sum(), plan["given_t"].sum()
+    carried = round(float(plan["carried_t"][-1]), 3) + 0.0  # no float noise
     return (
-        f"[draw_control] strategy {spec.strategy!r}: {req:.6g} t requested, the "
-        f"rule gives {given:.6g} t, {plan['carried_t'][-1]:.6g} t carried after "
-        "the last period (draw_control_report.csv)"
+        f"[draw_control] strategy {spec.strategy!r}: {req:,.0f} t asked by the "
+        f"schedule, the rule gives {given:,.0f} t, {carried:,.0f} t carried "
+        "after the last period (draw_control_report.csv)"
     )
 
 

@@ -5,8 +5,11 @@
   UI / SUI / Delta (thesis Eq. 2.8, of the tonnes drawn), the fragment size, the
   hang-up ratio and risk level (thesis 3.3); ensembles: means over replicates
   (and the risk level of the mean ratio);
-- ``draw_control_periods.csv``: per period the target, carried in and out, given
-  and drawn tonnes and the share of tonnes drawn in isolation;
+- ``draw_control_periods.csv``: per period the tonnes the schedule asked
+  (``requested_t``), the rule's target, carried in and out, given (the rule's
+  tonnes) and drawn, the shortfall against the schedule (``shortfall_t``,
+  ``cum_shortfall_t``) and the share of tonnes drawn in isolation; balances
+  rounded to 1e-6 t (:func:`balance`);
 - ``draw_control.json``: the limits, tonnes per metre of HOD per drawpoint, the
   neighbourhood, totals, the dilution entry simulated and predicted by the
   thesis's Table 1 relation, and notes on what each number rests on.
@@ -24,11 +27,17 @@ import numpy as np
 from .. import flow, planning
 from ..io import write_csv
 
-__all__ = ["REPORT", "PERIODS", "SUMMARY", "write_draw_control"]
+__all__ = ["REPORT", "PERIODS", "SUMMARY", "balance", "write_draw_control"]
 
 REPORT = "draw_control_report.csv"
 PERIODS = "draw_control_periods.csv"
 SUMMARY = "draw_control.json"
+
+
+def balance(x):
+    """Tonnes of a balance rounded to 1e-6 t for the report (the state keeps
+    every digit): differences of sums of equal tonnes print as 0, not -7e-12."""
+    return np.round(np.asarray(x, float), 6) + 0.0  # + 0.0: no "-0"
 
 
 def _fragment_sizes(result, R, P, D):
@@ -133,16 +142,21 @@ def write_draw_control(result, stage: Path) -> list[Path]:
     iso = np.where(np.nan_to_num(ui, nan=-1.0) >= spec.isolated_ui, drawn, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         iso_pct = 100.0 * iso.sum(2) / drawn.sum(2)  # (R, P)
+    asked = plan["requested_t"].sum(1)
+    drawn_p = _nanmean(drawn.sum(2))
     files.append(
         write_csv(
             stage / PERIODS,
             {
                 "period": list(inp.periods),
-                "target_t": plan["target_t"],
-                "carried_in_t": plan["carried_in_t"],
-                "given_t": plan["given_t"].sum(1),
-                "carried_t": plan["carried_t"],
-                "drawn_t": _nanmean(drawn.sum(2)),
+                "requested_t": balance(asked),
+                "target_t": balance(plan["target_t"]),
+                "carried_in_t": balance(plan["carried_in_t"]),
+                "given_t": balance(plan["given_t"].sum(1)),
+                "carried_t": balance(plan["carried_t"]),
+                "drawn_t": balance(drawn_p),
+                "shortfall_t": balance(asked - drawn_p),
+                "cum_shortfall_t": balance(np.cumsum(asked - drawn_p)),
                 "isolated_pct": _nanmean(iso_pct),
             },
         )
@@ -195,12 +209,19 @@ def write_draw_control(result, stage: Path) -> list[Path]:
         "tonnes_per_m": dict(zip(names, map(float, tpm), strict=True)),
         "column_t": dict(zip(names, map(float, plan["column_t"]), strict=True)),
         "totals_t": {
-            "requested": float(plan["requested_t"].sum()),
-            "given": float(plan["given_t"].sum()),
-            "carried_after_last_period": float(plan["carried_t"][-1]),
-            "drawn_mean": float(drawn.sum((1, 2)).mean()),
-            "owed_by_the_simulator_mean": float(owed.mean()),
-        },
+            k: float(balance(v))
+            for k, v in (
+                ("requested", plan["requested_t"].sum()),
+                ("given", plan["given_t"].sum()),
+                ("carried_after_last_period", plan["carried_t"][-1]),
+                ("drawn_mean", drawn.sum((1, 2)).mean()),
+                ("owed_by_the_simulator_mean", owed.mean()),
+                (
+                    "shortfall_against_schedule_mean",
+                    plan["requested_t"].sum() - drawn.sum((1, 2)).mean(),
+                ),
+            )
+        },  # fmt: skip
         "isolated_pct_mean": iso_mean,
         "dilution_entry_pct": {
             "simulated_mean": float(np.nanmean(de)) if np.isfinite(de).any() else None,
@@ -214,13 +235,19 @@ def write_draw_control(result, stage: Path) -> list[Path]:
         },
         "notes": notes
         + [
-            "tonnes per metre of HOD: tributary area (nearest drawpoint in plan) x "
-            "tonnes of the drawpoint's level; HOD = cumulative tonnes / that",
+            "tonnes per metre of HOD: caved tonnes of the drawpoint's tributary "
+            "area on its level per metre (the one draw column of "
+            "drawpoint_summary.csv and hod_map.png); HOD = cumulative tonnes / that",
+            "band: live neighbours end each period within band_m of HOD (HODs "
+            "filled to a common level, lowest first, under each drawpoint's rate "
+            "and HOD limit); max_rate_t caps the tonnes per period",
             f"UI >= {spec.isolated_ui:g} counts as isolated draw (our assumption: "
             "the thesis does not give the UI that separates isolated from "
             "semi-uniform draw)",
             "requested = given + carried after the last period; given = drawn + "
-            "owed by the simulator (whole cells)",
+            "owed by the simulator (whole cells); shortfall = requested - drawn "
+            "(the planner's schedule against what was drawn); balances rounded to "
+            "1e-6 t in this file and the periods table",
         ],
     }
     (stage / SUMMARY).write_text(json.dumps(summary, indent=2) + "\n")
@@ -234,24 +261,8 @@ def _laubscher(inp, result, drawn, plan, spec) -> dict:
     monthly standard deviation of the tonnes drawn (Eq. 2.6)."""
     R = drawn.shape[0]
     bm = inp.block_model
-    gran = np.asarray(bm.granular)
-    ore = gran & ~np.isin(np.asarray(bm.material), list(inp.diluent_ids))
-    t_ore = np.where(ore, np.asarray(bm.cell_tonnes), 0.0)
-    tpm = plan["tonnes_per_m"]
-    # the non-diluent tonnes of each tributary column over its tonnes per metre
-    first = np.asarray([fp[0] for fp in inp.drawpoints.cells])
-    nx, ny, _ = bm.shape
-    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    d2 = (ii[..., None] - first[:, 0]) ** 2 + (jj[..., None] - first[:, 1]) ** 2
-    owner = np.argmin(d2, axis=-1)
-    h_dc = float(
-        np.mean(
-            [
-                t_ore[:, :, first[d, 2] :][owner == d].sum() / tpm[d]
-                for d in range(len(tpm))
-            ]
-        )
-    )
+    # the non-diluent tonnes of each draw column over its tonnes per metre
+    h_dc = float(np.mean(plan["columns"].ore_height_m))
     days = None
     if inp.coupling is not None:
         days = inp.coupling.period_days

@@ -316,14 +316,25 @@ def _period_labels(inputs) -> list[str]:
 
 
 def _drawn_vs_scheduled(ax, inputs, history, percentiles):
-    """Mine tonnes per period: scheduled and drawn (ensembles: mean, with the
-    outer percentiles as an error bar)."""
+    """Mine tonnes per period: what the schedule asked, what the draw-control rule
+    gave (with ``[draw_control]``) and what was drawn (ensembles: mean, with the
+    outer percentiles as an error bar); the title gives the shortfall against
+    the schedule."""
     t = np.asarray(history.tonnes, float).sum(axis=-1)  # (R, P)
     R, P = t.shape
     x = np.arange(P)
-    sched = inputs.schedule.sum(axis=1)
-    ax.bar(x - 0.2, sched, 0.4, color="lightgrey", ec="k", lw=0.5, label="scheduled")
+    plan = inputs.draw_control
+    asked = (plan["requested_t"] if plan is not None else inputs.schedule).sum(1)
+    bars = [(asked, "asked by the schedule", "lightgrey")]
+    if plan is not None:
+        bars.append((inputs.schedule.sum(axis=1), "given by the draw-control rule",
+                     "C1"))  # fmt: skip
+    w = 0.8 / (len(bars) + 1)
+    for b, (v, label, c) in enumerate(bars):
+        ax.bar(x + (b - len(bars) / 2) * w, v, w, color=c, ec="k", lw=0.5,
+               label=label)  # fmt: skip
     mean = t.mean(axis=0)
+    xd = x + (len(bars) / 2) * w
     if R > 1:
         lo = np.percentile(t, percentiles[0], axis=0)
         hi = np.percentile(t, percentiles[-1], axis=0)
@@ -332,21 +343,23 @@ def _drawn_vs_scheduled(ax, inputs, history, percentiles):
             f"drawn (mean of {R} replicates; bars p{percentiles[0]:g}-"
             f"p{percentiles[-1]:g})"
         )
-        ax.bar(x + 0.2, mean, 0.4, yerr=err, color="C0", label=label, capsize=2)
+        ax.bar(xd, mean, w, yerr=err, color="C0", label=label, capsize=2)
     else:
-        ax.bar(x + 0.2, mean, 0.4, color="C0", label="drawn")
+        ax.bar(xd, mean, w, color="C0", label="drawn")
     ax.set_xticks(x, _period_labels(inputs), rotation=0 if P <= 12 else 90)
     ax.set_xlabel("period (as in the schedule)")
     ax.set_ylabel("tonnes, all drawpoints (t)")
-    short = sched - mean
+    short = asked - mean
     worst = int(np.argmax(short)) if P else 0
-    note = (
-        f"; largest shortfall {short[worst]:.4g} t in period {inputs.periods[worst]}"
-        if P and short[worst] > 0.5 * float(np.min(inputs.table.cell_size_m**3))
-        else ""
-    )
-    ax.set_title(f"drawn vs scheduled tonnes per period{note}", fontsize=9)
-    ax.legend(fontsize=8)
+    half_cell = 0.5 * float(np.max(np.asarray(inputs.block_model.cell_tonnes)))
+    note = f"asked {asked.sum():,.0f} t, drawn {mean.sum():,.0f} t"
+    if P and short[worst] > half_cell:
+        note += (
+            f"; largest shortfall against the schedule {short[worst]:,.0f} t in "
+            f"period {inputs.periods[worst]}"
+        )
+    ax.set_title(f"tonnes per period: {note}", fontsize=9)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
 def _grade_tonnage(plt, inputs, states):
@@ -394,10 +407,13 @@ def _grade_tonnage(plt, inputs, states):
     return fig
 
 
-def _footprint_image(inputs, values) -> np.ndarray:
-    """A plan image (nx, ny) with each drawpoint's footprint cells set to its value
-    (NaN elsewhere)."""
+def _footprint_image(inputs, values, owner=None) -> np.ndarray:
+    """A plan image (nx, ny) with each drawpoint's footprint cells (or, with
+    ``owner`` (nx, ny), its tributary area) set to its value (NaN elsewhere)."""
     nx, ny, _ = inputs.block_model.shape
+    if owner is not None:
+        v = np.asarray(values, float)
+        return np.where(owner >= 0, v[np.maximum(owner, 0)], np.nan)
     img = np.full((nx, ny), np.nan)
     for d, fp in enumerate(inputs.drawpoints.cells):
         for i, j, _ in fp:
@@ -405,9 +421,9 @@ def _footprint_image(inputs, values) -> np.ndarray:
     return img
 
 
-def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt):
+def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt, owner=None):
     t = inputs.table
-    img = _footprint_image(inputs, values)
+    img = _footprint_image(inputs, values, owner)
     ax.set_facecolor("whitesmoke")
     im = ax.imshow(
         img.T, origin="lower", extent=_extent(inputs, 0, 1), interpolation="nearest",
@@ -429,9 +445,10 @@ def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt):
 
 
 def _hod_maps(plt, inputs, summary):
-    """HOD (% of the draw column) at the end of each period, one plan panel each
-    (at most 12: evenly chosen periods, named in the panel titles)."""
-    hod = np.nanmean(summary.per_replicate["hod_pct_by_period"], axis=0)  # (P, D)
+    """HOD (m: cumulative tonnes / tonnes per metre, the draw-control rule's HOD)
+    at the end of each period, one plan panel each (at most 12: evenly chosen
+    periods, named in the panel titles); the tributary areas shaded."""
+    hod = np.nanmean(summary.per_replicate["hod_m_by_period"], axis=0)  # (P, D)
     P = hod.shape[0]
     show = np.unique(np.linspace(0, P - 1, min(P, 12)).round().astype(int))
     ncol = min(4, show.size)
@@ -440,22 +457,23 @@ def _hod_maps(plt, inputs, summary):
         nrow, ncol, figsize=(3.6 * ncol + 1.2, 3.2 * nrow), squeeze=False,
         layout="constrained",
     )  # fmt: skip
-    top = max(100.0, float(np.nanmax(hod))) if np.isfinite(hod).any() else 100.0
+    top = float(np.nanmax(hod)) if np.isfinite(hod).any() else 1.0
+    top = top if top > 0 else 1.0
     im = None
     for ax, p in zip(axes.flat, show, strict=False):
-        im = _plan_values(ax, inputs, hod[p], "YlOrRd", 0.0, top, "{:.0f} %")
+        im = _plan_values(ax, inputs, hod[p], "YlOrRd", 0.0, top, "{:.1f} m",
+                          owner=summary.draw_columns.owner)  # fmt: skip
         ax.set_title(f"end of period {inputs.periods[p]}", fontsize=8)
     for ax in list(axes.flat)[show.size :]:
         ax.set_axis_off()
-    R = summary.per_replicate["hod_pct_by_period"].shape[0]
-    d = summary.definition
+    R = summary.per_replicate["hod_m_by_period"].shape[0]
     fig.suptitle(
-        "height of draw (HOD, % of the draw column"
-        + ("" if R == 1 else f", mean of {R} replicates")
-        + f"); column {d['column_width_m']:g} m wide; grey: no drawpoint",
+        "height of draw (HOD, m: tonnes drawn / tonnes per m of the tributary area"
+        + ("" if R == 1 else f"; mean of {R} replicates")
+        + "); coloured: each drawpoint's tributary area; grey: none",
         fontsize=9,
     )
-    fig.colorbar(im, ax=axes, shrink=0.8, label="HOD (% of the draw column)")
+    fig.colorbar(im, ax=axes, shrink=0.8, label="HOD (m)")
     return fig
 
 
@@ -466,13 +484,13 @@ def _dilution_entry_map(ax, inputs, summary):
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: no entry yet
         v = np.nanmean(de, axis=0)
     top = max(100.0, float(np.nanmax(v))) if np.isfinite(v).any() else 100.0
-    im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %")
-    d = summary.definition
+    im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %",
+                      owner=summary.draw_columns.owner)  # fmt: skip
     ax.set_title(
         "dilution entry (% of the draw column drawn when diluent first reports"
         + ("" if R == 1 else f"; mean of the {R} replicates where it did")
-        + f")\ncolumn {d['column_width_m']:g} m wide; '-': no diluent drawn yet; "
-        "grey: no drawpoint",
+        + ")\ncoloured: each drawpoint's tributary area; '-': no diluent drawn "
+        "yet; grey: none",
         fontsize=8,
     )
     ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of column)")

@@ -1,10 +1,11 @@
 """The run's reports: per period and drawpoint, and per drawpoint over the run.
 
 :func:`drawpoint_summary` (``drawpoint_summary.csv``): tonnes, height of draw,
-dilution, dilution entry (with the draw column it is a percentage of) and grades per
-drawpoint; :func:`field_metadata` and :func:`grade_fields`: what the 3D field files
-say about each field; :func:`input_notes`: how the inputs were read. This stage
-depends on the inputs (:mod:`._inputs`, :mod:`._sparse`) and the flow's outputs only.
+dilution, dilution entry (with the draw column it is a percentage of, the one of
+:mod:`._draw_column`) and grades per drawpoint; :func:`field_metadata` and
+:func:`grade_fields`: what the 3D field files say about each field;
+:func:`input_notes`: how the inputs were read. This stage depends on the inputs
+(:mod:`._inputs`, :mod:`._sparse`) and the flow's outputs only.
 
 The drawpoint report: one row per period and drawpoint.
 
@@ -16,6 +17,8 @@ the next period, Paper 5 rounding to whole cells) and ``exhausted`` (0/1).
 Ensembles: the per-replicate table gets a ``replicate`` column; the summary table has
 ``<quantity>_mean`` and ``<quantity>_p<q>`` columns for every quantity and
 ``exhausted_fraction``. Percentiles ignore replicates where nothing was drawn (NaN).
+With ``[draw_control]``, ``requested_t`` (the schedule's tonnes) comes before
+``scheduled_t`` (then the rule's tonnes, what the simulator was asked).
 
 Coupled runs with fragmentation (``[coupling.fragmentation]``): the flow's
 tonnage-weighted cell d50 is reported as ``d50_cell_m`` and, in its place, the BCCM
@@ -35,6 +38,7 @@ import numpy as np
 
 from .. import flow
 from ..flow import PeriodRecord
+from ._draw_column import DrawColumns, run_draw_columns
 from ._inputs import FlowInputs
 from ._sparse import known_name
 
@@ -42,7 +46,6 @@ __all__ = [
     "CSV_FLOATS",
     "DrawpointSummary",
     "input_notes",
-    "column_half_width",
     "drawpoint_summary",
     "ensemble_report_columns",
     "report_columns",
@@ -114,6 +117,10 @@ def _keys(inputs: FlowInputs, R: int | None):
     cols["drawpoint"] = list(np.tile(inputs.drawpoints.names, P * reps))
     if inputs.days is not None:
         cols["days"] = np.tile(np.repeat(inputs.days, D), reps)
+    if inputs.draw_control is not None:  # what the planner asked, before the rule
+        cols["requested_t"] = np.tile(
+            inputs.draw_control["requested_t"].reshape(-1), reps
+        )
     cols["scheduled_t"] = np.tile(inputs.schedule.reshape(-1), reps)
     return cols
 
@@ -165,63 +172,29 @@ class DrawpointSummary:
     Attributes:
         columns: the CSV columns, one row per drawpoint.
         per_replicate: every summarised quantity per replicate, arrays ``(R, D)``:
-            ``tonnes``, ``hod_pct``, ``hod_m``, ``dilution_pct``,
-            ``dilution_entry_pct``, the grades; and ``hod_pct_by_period``
-            ``(R, P, D)`` (HOD at the end of each period).
-        column_t: in-situ tonnes of each drawpoint's draw column, ``(D,)``.
-        column_height_m: height of each column from the bottom of the drawpoint
-            cell to the top of its highest caved cell, ``(D,)``.
-        definition: the draw column and the units, JSON-ready (``summary.json``).
+            ``tonnes``, ``hod_m``, ``hod_pct``, ``dilution_pct``,
+            ``dilution_entry_pct``, the grades; and ``hod_m_by_period``,
+            ``hod_pct_by_period`` ``(R, P, D)`` (HOD at the end of each period).
+        draw_columns: the tributary areas and draw columns
+            (:class:`jaxcave.runner._draw_column.DrawColumns`), the same the
+            draw-control rule uses.
+        definition: the draw column, HOD and units, JSON-ready (``summary.json``).
     """
 
     columns: dict
     per_replicate: dict
-    column_t: np.ndarray
-    column_height_m: np.ndarray
+    draw_columns: DrawColumns
     definition: dict
 
+    @property
+    def column_t(self) -> np.ndarray:
+        """In-situ tonnes of each drawpoint's draw column ``(D,)``."""
+        return self.draw_columns.column_t
 
-def column_half_width(inputs: FlowInputs) -> tuple[int, str]:
-    """The draw column's half-width in cells: ``[dilution] column_width_m`` when
-    given, else half the median nearest-neighbour spacing of the drawpoints,
-    rounded down (columns that tile the level); and how it was chosen."""
-    h = inputs.table.cell_size_m
-    width = getattr(inputs.scenario, "column_width_m", None)
-    if width is not None:
-        return max(0, int(round((width / h - 1.0) / 2.0))), "[dilution] column_width_m"
-    xy = np.array([[c[0], c[1]] for fp in inputs.drawpoints.cells for c in fp[:1]])
-    if len(xy) < 2:
-        return 0, "one drawpoint: its footprint"
-    d = np.sqrt(((xy[:, None, :] - xy[None, :, :]) ** 2).sum(-1)).astype(float)
-    d[d == 0] = np.inf
-    spacing = float(np.median(d.min(axis=1)))  # cells
-    if not np.isfinite(spacing):
-        return 0, "drawpoints share one plan cell: their footprints"
-    return int(spacing // 2), (
-        f"default: half the median nearest-drawpoint spacing "
-        f"({spacing * h:g} m), rounded down to whole cells"
-    )
-
-
-def _column_heights(inputs: FlowInputs, half_width: int) -> np.ndarray:
-    bm = inputs.block_model
-    gran = np.asarray(bm.granular)
-    nx, ny, nz = bm.shape
-    h = inputs.table.cell_size_m
-    out = np.zeros(len(inputs.drawpoints))
-    for d, fp in enumerate(inputs.drawpoints.cells):
-        top, base = -1, min(k for _, _, k in fp)
-        for i, j, _ in fp:
-            sub = gran[
-                max(i - half_width, 0) : i + half_width + 1,
-                max(j - half_width, 0) : j + half_width + 1,
-                base:,
-            ]
-            ks = np.nonzero(sub.any(axis=(0, 1)))[0]
-            if ks.size:
-                top = max(top, int(ks.max()) + base)
-        out[d] = 0.0 if top < 0 else (top + 1 - base) * h
-    return out
+    @property
+    def column_height_m(self) -> np.ndarray:
+        """``column_t / tonnes_per_m`` of each drawpoint ``(D,)``, m."""
+        return self.draw_columns.column_height_m
 
 
 def drawpoint_summary(
@@ -230,47 +203,41 @@ def drawpoint_summary(
     hist: PeriodRecord,
     percentiles: Sequence[float],
     *,
-    half_width: int | None = None,
+    columns: DrawColumns | None = None,
 ) -> DrawpointSummary:
     """Per drawpoint over the whole run: tonnes, height of draw, dilution, dilution
     entry and grades (ensembles: mean and percentiles over replicates).
 
-    Definitions (also in ``summary.json``): the draw column is
-    :func:`jaxcave.flow.draw_column_tonnes` with ``half_width`` cells (default
-    :func:`column_half_width`); HOD (height of draw) is 100 x tonnes drawn /
-    column tonnes (% of the column) and that fraction of the column height (m);
-    the dilution entry is :func:`jaxcave.flow.dilution_entry` (% of the column
-    drawn when diluent first reports; empty where none has); dilution and grades
-    are tonnage-weighted over everything drawn (grades without their missing
-    values; ``<grade>_unknown_t``: tonnes drawn of unknown grade).
+    Definitions (also in ``summary.json``; :mod:`jaxcave.runner._draw_column`):
+    the draw column is the drawpoint's tributary area from its level to the cave
+    back; HOD is tonnes drawn / tonnes per metre (m, the draw-control rule's HOD)
+    and 100 x tonnes drawn / column tonnes (% of the column); the dilution entry
+    is :func:`jaxcave.flow.dilution_entry` of that column (% drawn when diluent
+    first reports; empty where none has); dilution and grades are
+    tonnage-weighted over everything drawn (grades without their missing values;
+    ``<grade>_unknown_t``: tonnes drawn of unknown grade).
 
     Args:
         inputs: the run's inputs.
         states: final states, batched over replicates (leading axis R).
         hist: the history, batched ``(R, P, D)``.
         percentiles: reported for ensembles (R > 1).
-        half_width: the draw column's half-width in cells.
+        columns: the draw columns (default :func:`run_draw_columns` of the
+            inputs: the cave before the draw).
     """
-
-    how = "argument"
-    if half_width is None:
-        half_width, how = column_half_width(inputs)
-    col = flow.draw_column_tonnes(
-        inputs.block_model, inputs.drawpoints, half_width=half_width
-    )
-    height = _column_heights(inputs, half_width)
+    dc = run_draw_columns(inputs) if columns is None else columns
+    col = dc.column_t
     t = np.asarray(hist.tonnes, float)  # (R, P, D)
     R, P, D = t.shape
     tbm = np.asarray(hist.tonnes_by_material, float)
     dil_t = tbm[..., list(inputs.diluent_ids)].sum(axis=-1)
     total = t.sum(axis=1)  # (R, D)
+    cum = np.cumsum(t, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        safe_col = np.where(col > 0, col, np.nan)
-        hod_by_period = 100.0 * np.cumsum(t, axis=1) / safe_col
         q = {
             "tonnes": total,
-            "hod_pct": 100.0 * total / safe_col,
-            "hod_m": total / safe_col * height,
+            "hod_m": dc.hod_m(total),
+            "hod_pct": dc.hod_pct(total),
             "dilution_pct": np.where(
                 total > 0,
                 100.0 * dil_t.sum(axis=1) / np.where(total > 0, total, 1),
@@ -305,8 +272,14 @@ def drawpoint_summary(
     cols["northing_m"] = [r.northing_m for r in inputs.records]
     cols["elevation_m"] = [r.elevation_m for r in inputs.records]
     cols["footprint_cells"] = [len(fp) for fp in inputs.drawpoints.cells]
+    cols["tributary_area_m2"] = dc.area_m2
+    cols["tonnes_per_m"] = dc.tonnes_per_m
     cols["column_t"] = col
-    cols["column_height_m"] = height
+    cols["column_height_m"] = dc.column_height_m
+    cols["ore_height_m"] = dc.ore_height_m
+    cols["cave_back_m"] = dc.cave_back_m
+    if inputs.draw_control is not None:  # the planner's schedule, before the rule
+        cols["requested_t"] = inputs.draw_control["requested_t"].sum(axis=0)
     cols["scheduled_t"] = inputs.schedule.sum(axis=0)
     for name, v in q.items():
         if R == 1:
@@ -318,27 +291,21 @@ def drawpoint_summary(
             for p in percentiles:
                 cols[f"{name}_p{p:g}"] = np.nanpercentile(v, p, axis=0)
     cols["dilution_entry_reached_fraction"] = np.isfinite(de).mean(axis=0)
-    h = inputs.table.cell_size_m
     definition = {
-        "draw_column": (
-            "caved, non-air cells from the drawpoint level up whose plan position "
-            f"lies within {half_width} cell(s) of the drawpoint's footprint "
-            f"(a {(2 * half_width + 1) * h:g} m square for a one-cell drawpoint)"
-        ),
-        "column_half_width_cells": int(half_width),
-        "column_width_m": float((2 * half_width + 1) * h),
-        "column_width_from": how,
-        "hod_pct": "100 x tonnes drawn / column_t",
-        "hod_m": "tonnes drawn / column_t x column_height_m",
+        **dc.definition(),
         "dilution_entry_pct": (
             "100 x tonnes drawn before the first diluent cell / column_t "
             "(empty: no diluent drawn yet)"
         ),
-        "units": "tonnes t, lengths m, dilution and HOD in % (0-100)",
+        "scheduled_t": "tonnes the simulator was asked (with [draw_control]: the "
+        "rule's; requested_t: the schedule's)",
+        "units": "tonnes t, lengths m, areas m^2, dilution and HOD % in % (0-100)",
     }
     per = dict(q)
-    per["hod_pct_by_period"] = hod_by_period
-    return DrawpointSummary(cols, per, col, height, definition)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per["hod_m_by_period"] = dc.hod_m(cum)
+        per["hod_pct_by_period"] = dc.hod_pct(cum)
+    return DrawpointSummary(cols, per, dc, definition)
 
 
 # every CSV a run writes: floats with 15 significant digits (jaxcave.io.write_csv)

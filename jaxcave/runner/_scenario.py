@@ -76,9 +76,10 @@ class Scenario:
             north; 0: axes along Easting and Northing).
         backend: the flow kernel: ``"jax"`` (reference), ``"native"`` (compiled
             CPU kernel) or ``"auto"`` (:func:`jaxcave.flow.simulate`).
-        column_width_m: ``[dilution] column_width_m``: width (m) of the draw
-            column of a one-cell drawpoint for HOD and dilution entry, rounded to
-            an odd number of cells; None: from the drawpoint spacing.
+        tributary_radius_m: ``[drawpoints] tributary_radius_m``: the edge rule
+            of the tributary areas (the draw columns of HOD and dilution entry,
+            :mod:`jaxcave.runner._draw_column`), m; None: one median
+            nearest-drawpoint spacing.
         cave: the validated ``[cave]`` table (:class:`CaveScenario`), or None:
             the cave is the static mask.
     """
@@ -115,7 +116,7 @@ class Scenario:
     missing_values: tuple[float, ...] = (-99.0, -999.0)
     bearing_deg: float = 0.0
     backend: str = "jax"
-    column_width_m: float | None = None
+    tributary_radius_m: float | None = None
     cave: CaveScenario | None = None
     order: str = "sweep"
 
@@ -157,7 +158,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
             "cave_dxf_layers",
         }
     ),
-    "drawpoints": frozenset({"footprint_m", "drawbells"}),
+    "drawpoints": frozenset({"footprint_m", "drawbells", "tributary_radius_m"}),
     "block_model": frozenset(
         {"material", "d50", "density_kg_m3", "grades"}
         # sparse models (jaxcave.runner._sparse)
@@ -278,6 +279,13 @@ def load_scenario(path: str | Path) -> Scenario:
             raise r.error(
                 "inputs.cave_dxf_layers", "expected at least one layer name", []
             )
+    if r.get("dilution", "column_width_m", None) is not None:
+        raise r.error(
+            "dilution.column_width_m",
+            "no longer used: the draw column is each drawpoint's tributary area "
+            "(docs/planning.md); [drawpoints] tributary_radius_m sets its edge rule",
+            r.get("dilution", "column_width_m"),
+        )
     sparse = _sparse_keys(r)
     backend = r.string("flow", "backend", "jax")
     if backend not in _BACKENDS:
@@ -322,7 +330,7 @@ def load_scenario(path: str | Path) -> Scenario:
         draw_control=parse_draw_control(path, data.get("draw_control")),
         backend=backend,
         order=order,
-        column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
+        tributary_radius_m=r.number("drawpoints", "tributary_radius_m", None, gt=0.0),
         **sparse,
         cave=cave,
     )
