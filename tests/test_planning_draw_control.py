@@ -240,9 +240,11 @@ def test_band_hand_worked_line_of_three():
     """A - B - C in a line (A, C both neighbours of B only), 100 t/m each, band
     2 m, B's rate 100 t (1 m) per period, A and C unlimited. By hand: B can reach
     1 m, so A and C can reach 1 + 2 = 3 m (300 t). Asked 900 t: 300, 100, 300
-    given, 200 carried. Asked 400 t: equal HOD advance lambda with 2 min(3,
-    lambda) + 1 = 4 -> lambda = 1.5 m: 150, 100, 150. The old rule (band from the
-    start-of-period HODs) gave 200, 100, 200 for the first."""
+    given, 200 carried (pass 1: 200, 100, 200 under the band from 0 m; pass 2:
+    100, 0, 100 from B's 1 m; pass 3 places nothing). Asked 400 t: equal shares,
+    B capped: 400 = 100 + 2 x 150: 150, 100, 150 in one pass. The old rule (one
+    pass: the band from the start-of-period HODs) gave 200, 100, 200 for the
+    first, carrying 400 t."""
     nb = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], bool)
     ctrl = pl.DrawControl(
         1e3, np.full(3, 100.0), np.array([np.inf, 100.0, np.inf]), None,
@@ -260,33 +262,6 @@ def test_band_hand_worked_line_of_three():
     # over two periods B (the slow one) holds A and C within 2 m of it: 2 m and 4 m
     sched, info, _ = pl.plan_schedule(jnp.full(2, 900.0), ctrl)
     np.testing.assert_allclose(np.asarray(info.hod_m)[-1], [4.0, 2.0, 4.0])
-
-
-@pytest.mark.parametrize("seed", range(6))
-def test_levelfill_matches_bisection(seed):
-    """Fill to a common level: against bisection on the level."""
-    rng = np.random.default_rng(seed)
-    D = 9
-    w = rng.uniform(0, 3, D) * (rng.random(D) > 0.2)
-    lev = rng.uniform(0, 10, D)
-    cap = rng.uniform(0, 100, D)
-    cap[rng.integers(D)] = np.inf
-    total = rng.uniform(0, 400)
-
-    def f(L):
-        return np.where(w > 0, np.clip(w * (L - lev), 0, cap), 0.0)
-
-    lo, hi = 0.0, 1.0
-    while f(hi).sum() < total and hi < 1e12:
-        hi *= 2
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if f(mid).sum() < total else (lo, mid)
-    got = np.asarray(pl.levelfill(total, w, lev, cap))
-    np.testing.assert_allclose(got, f(hi), rtol=1e-9, atol=1e-8)
-    assert got.sum() == pytest.approx(min(total, cap[w > 0].sum()), rel=1e-12)
-    # the lowest first: nothing to a drawpoint whose level is above the fill's
-    assert np.all(got[(w > 0) & (lev >= hi)] == 0)
 
 
 def test_band_does_not_cap_the_advance():

@@ -38,7 +38,6 @@ from ._draw_control import (
     controlled_scan,
     draw_rule,
     init_draw_control,
-    levelfill,
     open_periods_from_schedule,
     plan_schedule,
     waterfill,
@@ -117,5 +116,4 @@ __all__ = [
     "uniformity_index",
     "uniformity_table_provenance",
     "waterfill",
-    "levelfill",
 ]

@@ -18,7 +18,8 @@ exactly by sorting the levels at which drawpoints saturate)::
     tonnes_d = min(cap_d, lambda w_d),   sum_d tonnes_d = min(T, sum_d cap_d)
     cap_d    = min(max_rate_d, hod_limit_d * tonnes_per_m_d - drawn_d, band_d)
 
-(``band_d``: strategy ``UniformityBand`` only, below)
+(``band_d``: strategy ``UniformityBand`` only, which places the total in
+passes, below)
 and ``T - sum_d tonnes_d`` is carried to the next period. ``drawn_d`` counts the
 tonnes given so far (what the simulator draws plus what it still owes: the flow
 kernel draws whole cells and carries the rest, so the HOD it reports is within
@@ -26,27 +27,27 @@ half a cell of this one).
 
 Strategies: :class:`Uniform` (equal shares over every drawpoint),
 :class:`Sequenced` (equal shares over the drawpoints opened so far, in the order
-of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, equal HOD
-advance, and live neighbours kept within ``band_m`` of each other's HOD at the
-end of the period) and :class:`Scheduled` (shares in proportion to a requested
-split, e.g. a schedule's row).
+of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, and live
+neighbours kept within ``band_m`` of each other's HOD) and :class:`Scheduled`
+(shares in proportion to a requested split, e.g. a schedule's row).
 
-The band is a limit on the HOD *difference* between live neighbours, not on
-the advance: drawpoints advance together as far as their other caps (maximum
-rate, HOD limit) allow. How it is solved, exactly, in one pass: with ``u_d =
-hod_d + min(max_rate_d, hod_room_d) / tonnes_per_m_d`` the highest HOD each
-drawpoint could reach this period, the highest band-feasible HODs are the
-closure ``hod*_d = min_i (u_i + band_m * hops(d, i))`` over the graph of live
-neighbours (a shortest-path relaxation, iterated to its fixed point); the band
-cap is ``(hod*_d - hod_d) * tonnes_per_m_d`` (0 for a drawpoint already more
-than the band above a neighbour that cannot catch up). The period's tonnes then
-fill the HODs to a common level ``L`` (the lowest drawpoints first, as in a
-uniform-HOD draw; :func:`levelfill`), so every drawpoint ends at
-``max(hod_d, min(hod*_d, L))``. For two live neighbours ``p, i`` where ``p``
-advanced, ``HOD_p - HOD_i <= min(hod*_p, L) - min(hod*_i, L) <= band_m``, since
-``hod*`` is band-feasible: the band holds at the end of every period, and a
-drawpoint that started more than the band above a neighbour (one just opened)
-waits until the neighbour has caught up.
+The band limits the HOD *difference* between live neighbours, not the advance:
+within a period the drawpoints advance together as far as their other caps
+(maximum rate, HOD limit) and the band allow. Algorithm (:meth:`UniformityBand.
+share`): the period's total is placed in passes; each pass shares what is left
+by the strategy's weights (water-filling) under each drawpoint's remaining room
+under its rate and HOD limit and its band room from the HODs reached so far,
+``(min_{live neighbours i} HOD_i + band_m - HOD_d) * tonnes_per_m_d``; passes
+repeat until everything is placed or a pass places nothing (every drawpoint at
+its rate or HOD limit, or waiting for a neighbour), and the rest is carried.
+Since every pass keeps a drawpoint within the band of its neighbours' HODs at
+the start of the pass, and HODs only grow, at the end of the period ``HOD_p -
+HOD_i <= band_m`` for every live neighbour ``i`` of a drawpoint ``p`` that
+advanced; a drawpoint that started more than the band above a neighbour (one
+just opened) waits until the neighbour has caught up. The passes are bounded
+(:attr:`UniformityBand.max_passes`); a drawpoint advances up to ``band_m`` per
+pass while its neighbours keep up, so the bound is reached only when a period
+asks for more than ``max_passes * band_m`` of HOD: what is left is carried.
 """
 
 from __future__ import annotations
@@ -75,7 +76,6 @@ __all__ = [
     "plan_schedule",
     "controlled_scan",
     "waterfill",
-    "levelfill",
     "open_periods_from_schedule",
 ]
 
@@ -95,15 +95,12 @@ class AbstractStrategy(eqx.Module):
         """Share weights (D,) (>= 0)."""
         return jnp.ones_like(state.drawn_t)
 
-    def share(self, total, weights, cap, control, state) -> Array:
-        """The period's ``total`` shared under ``cap`` (D,): weighted
-        water-filling (:func:`waterfill`)."""
-        return waterfill(total, weights, cap)
-
-    def cap(self, control, state, eligible, other_cap=None) -> Array:
-        """The strategy's own cap on this period's tonnes (D,); ``other_cap``:
-        each drawpoint's room under the maximum rate and the HOD limit."""
-        return jnp.full_like(state.drawn_t, jnp.inf)
+    def share(self, total, weights, cap, control, state, eligible):
+        """The period's ``total`` shared under ``cap`` (D,), each drawpoint's room
+        under its rate and HOD limit: weighted water-filling (:func:`waterfill`).
+        Returns ``(tonnes (D,), strategy_cap (D,))``: the cap the strategy's own
+        rule put on each drawpoint (inf: none), for the report's ``limit``."""
+        return waterfill(total, weights, cap), jnp.full_like(cap, jnp.inf)
 
 
 class Uniform(AbstractStrategy):
@@ -120,24 +117,25 @@ class Sequenced(AbstractStrategy):
 
 
 class UniformityBand(AbstractStrategy):
-    """Sequenced opening, equal HOD advance, and a uniformity band: at the end
-    of the period no live drawpoint's HOD exceeds a live neighbour's by more
-    than ``band_m`` (where the two started the period within it; see the module
-    docstring for the exact solution). The band does not cap the advance: the
-    drawpoints advance together until the maximum rate or the HOD limit of one
-    of them holds its neighbours back. A neighbour counts while it is open and
+    """Sequenced opening, equal shares, and a uniformity band: at the end of the
+    period no live drawpoint that advanced has a HOD more than ``band_m`` above
+    a live neighbour's (passes of the allocation; module docstring). The band
+    does not cap the advance: neighbours advance together until a maximum rate
+    or HOD limit holds one of them back. A neighbour counts while it is open and
     not closed.
 
     Attributes:
         band_m: the band, m (> 0).
-        neighbours: ``(D, D)`` boolean adjacency
+        neighbours: ``(D, D)`` boolean adjacency, made symmetric
             (:func:`jaxcave.planning.neighbours_within`).
+        max_passes: most allocation passes per period (static).
     """
 
     band_m: Array
     neighbours: Array
+    max_passes: int = eqx.field(static=True, default=4096)
 
-    def __init__(self, band_m: ArrayLike, neighbours: ArrayLike):
+    def __init__(self, band_m: ArrayLike, neighbours: ArrayLike, max_passes=4096):
         band = np.asarray(band_m) if not isinstance(band_m, jax.core.Tracer) else None
         if band is not None and not np.all(band > 0):
             raise ValueError(f"band_m: expected a band > 0 m, got {band_m!r}")
@@ -147,40 +145,45 @@ class UniformityBand(AbstractStrategy):
             raise ValueError(f"neighbours: expected (D, D) booleans, got {nb.shape}")
         nb = nb & ~np.eye(nb.shape[0], dtype=bool)
         self.neighbours = jnp.asarray(nb | nb.T)  # the band is symmetric
+        if int(max_passes) < 1:
+            raise ValueError(f"max_passes: expected >= 1, got {max_passes!r}")
+        self.max_passes = int(max_passes)
 
-    def weights(self, control, state, request):
-        # HOD per tonne: tonnes in proportion to tonnes per metre
-        return control.tonnes_per_m
-
-    def share(self, total, weights, cap, control, state):
-        return levelfill(total, weights, state.drawn_t / control.tonnes_per_m, cap)
-
-    def cap(self, control, state, eligible, other_cap=None):
+    def _room(self, control, drawn, live):
+        """Band room (D,) t from the HODs of ``drawn`` (inf: no live neighbour)."""
         tpm = control.tonnes_per_m
-        hod = state.drawn_t / tpm
+        hod = drawn / tpm
         big = jnp.asarray(jnp.inf, hod.dtype)
-        base = big if other_cap is None else other_cap
-        live = eligible & ~_closed(control, state)
-        u = jnp.where(live, hod + base / tpm, big)
-        edge = self.neighbours & live[:, None] & live[None, :]
+        edge = self.neighbours & live[None, :]
+        low = jnp.min(jnp.where(edge, hod[None, :], big), axis=1)
+        return jnp.maximum((low + self.band_m - hod) * tpm, 0.0)
 
-        def relax(h):
-            via = jnp.min(jnp.where(edge, h[None, :] + self.band_m, big), axis=1)
-            return jnp.minimum(h, via)
+    def share(self, total, weights, cap, control, state, eligible):
+        live = eligible & ~_closed(control, state)
+        w = jnp.where(live, weights, 0.0)
+        total = jnp.maximum(total, 0.0)
+        tol = 1e-13 * (total + 1.0)
 
         def cond(c):
-            h, prev, n = c
-            return jnp.any(h != prev) & (n < h.shape[0])
+            given, left, n, placed = c
+            return (left > tol) & (placed > tol) & (n < self.max_passes)
 
         def body(c):
-            h, _, n = c
-            return relax(h), h, n + 1
+            given, left, n, _ = c
+            room = self._room(control, state.drawn_t + given, live)
+            x = waterfill(left, w, jnp.minimum(cap - given, room))
+            placed = jnp.sum(x)
+            return given + x, left - placed, n + 1, placed
 
-        # at most D - 1 relaxations reach the fixed point (shortest paths)
-        hstar, _, _ = jax.lax.while_loop(cond, body, (relax(u), u, jnp.int32(0)))
-        room = jnp.maximum(hstar - hod, 0.0) * tpm
-        # where the band does not lower the reachable HOD it binds nothing
-        return jnp.where(live & (hstar < u), room, big)
+        zero = jnp.zeros_like(state.drawn_t)
+        inf = jnp.asarray(jnp.inf, total.dtype)
+        given, left, _, _ = jax.lax.while_loop(
+            cond, body, (zero, total, jnp.int32(0), inf)
+        )
+        # the band binds where a drawpoint below its other caps has no band room
+        room = self._room(control, state.drawn_t + given, live)
+        bound = live & (given < cap * (1 - 1e-12)) & (room <= tol) & (left > tol)
+        return given, jnp.where(bound, given, jnp.inf)
 
 
 class Scheduled(AbstractStrategy):
@@ -351,47 +354,6 @@ def waterfill(total: ArrayLike, weights: ArrayLike, cap: ArrayLike) -> Array:
     return jnp.where(pos, jnp.minimum(cs, lam_star * ws), 0.0)
 
 
-def levelfill(
-    total: ArrayLike, weights: ArrayLike, level: ArrayLike, cap: ArrayLike
-) -> Array:
-    """``x_d = clip(w_d (L - level_d), 0, cap_d)`` with ``sum x = min(total,
-    sum_{w>0} cap)``: fill to a common level ``L`` from each drawpoint's own
-    ``level_d`` (for the band: HOD m, with ``w`` the tonnes per metre, so the
-    lowest HODs are drawn first), exact. ``sum x`` is piecewise linear in ``L``
-    with breaks where a drawpoint starts (``level_d``) or saturates (``level_d +
-    cap_d / w_d``); ``L`` is interpolated on the segment that holds the total.
-    Drawpoints of weight 0 get nothing. Pure, jit-able."""
-    w = jnp.asarray(weights)
-    dt = w.dtype
-    c = jnp.maximum(jnp.asarray(cap, dt), 0.0)
-    o = jnp.asarray(level, dt)
-    pos = (w > 0) & (c > 0)
-    ws = jnp.where(pos, w, 1.0)
-    big = jnp.asarray(jnp.inf, dt)
-    lo = jnp.where(pos, o, big)
-    hi = jnp.where(pos, o + c / ws, big)
-    room = jnp.sum(jnp.where(pos, c, 0.0))
-    T = jnp.minimum(jnp.maximum(jnp.asarray(total, dt), 0.0), room)
-
-    def filled(L):  # tonnes below level(s) L (..., 1) -> (...)
-        x = jnp.minimum(c, ws * jnp.maximum(L - lo, 0.0))
-        return jnp.sum(jnp.where(pos & (L >= lo), x, 0.0), axis=-1)
-
-    bps = jnp.concatenate([lo, hi])
-    bps = jnp.where(jnp.isfinite(bps), bps, jnp.nan)
-    fb = filled(jnp.where(jnp.isnan(bps), 0.0, bps)[:, None])
-    below = jnp.where(jnp.isnan(bps) | (fb > T), -big, bps)
-    Lb = jnp.max(below)  # the last break not past the total
-    Lb = jnp.where(jnp.isfinite(Lb), Lb, jnp.min(jnp.where(pos, o, big)))
-    slope = jnp.sum(jnp.where(pos & (lo <= Lb) & (hi > Lb), ws, 0.0))
-    step = jnp.where(slope > 0, (T - filled(Lb)) / jnp.where(slope > 0, slope, 1.0),
-                     0.0)  # fmt: skip
-    L = Lb + step
-    x = jnp.where(pos, jnp.minimum(c, ws * jnp.maximum(L - lo, 0.0)), 0.0)
-    # every cap saturates when the total reaches the room (no level needed)
-    return jnp.where(T >= room, jnp.where(pos, c, 0.0), x)
-
-
 def draw_rule(
     target: ArrayLike, state: DrawControlState, control: DrawControl
 ) -> tuple[Array, DrawControlState, DrawInfo]:
@@ -426,13 +388,11 @@ def draw_rule(
     hod_room = jnp.maximum(
         control.hod_limit_m * control.tonnes_per_m - state.drawn_t, 0.0
     )
-    other = jnp.minimum(control.max_rate_t, hod_room)
-    band = st.cap(control, state, elig, other)
-    cap = jnp.minimum(other, band)
-    cap = jnp.where(elig, cap, 0.0)
+    other = jnp.where(elig, jnp.minimum(control.max_rate_t, hod_room), 0.0)
     w = jnp.where(elig, st.weights(control, state, request), 0.0)
     total = total_target + state.carried_t
-    given = st.share(total, w, cap, control, state)
+    given, band = st.share(total, w, other, control, state, elig)
+    cap = jnp.minimum(other, band)
     carried = total - jnp.sum(given)
     # what bound each drawpoint: the smallest of its caps, where it is saturated
     sat = given >= cap * (1.0 - 1e-12)
