@@ -127,6 +127,18 @@ def test_rule_summary_and_map_give_one_hod(quiet_demo, tmp_path):
              for t in last.texts}  # fmt: skip
     plt.close(fig)
     assert shown == {n: f"{h:.1f} m" for n, h in zip(names, hod_s, strict=True)}
+    # drawn vs scheduled: the schedule's tonnes, the rule's and those drawn, and
+    # the totals against the schedule (not the rule's tonnes)
+    fig, ax = plt.subplots()
+    runner._figures._drawn_vs_scheduled(ax, inp, res.history, (10, 90))
+    labels = ax.get_legend_handles_labels()[1]
+    title = ax.get_title()
+    plt.close(fig)
+    assert labels == ["asked by the schedule", "given by the draw-control rule",
+                      "drawn"]  # fmt: skip
+    asked = inp.draw_control["requested_t"].sum()
+    drawn = float(np.asarray(res.history.tonnes).sum())
+    assert f"asked {asked:,.0f} t, drawn {drawn:,.0f} t" in title
     defn = json.loads((out / "summary.json").read_text())["drawpoint_summary"]
     # the bundled drawpoints' nearest neighbours are 6, 4, 6, 4 m apart: median 5 m
     assert defn["tributary_radius_m"] == 5.0

@@ -358,7 +358,7 @@ def _drawn_vs_scheduled(ax, inputs, history, percentiles):
             f"; largest shortfall against the schedule {short[worst]:,.0f} t in "
             f"period {inputs.periods[worst]}"
         )
-    ax.set_title(f"tonnes per period: {note}", fontsize=9)
+    ax.set_title(f"tonnes per period, all drawpoints\n{note}", fontsize=9)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
 
 
