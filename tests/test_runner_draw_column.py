@@ -90,9 +90,10 @@ def test_rule_summary_and_map_give_one_hod(quiet_demo, tmp_path):
     toml.write_text(
         toml.read_text() + '\n[draw_control]\nstrategy = "uniform"\nhod_limit_m = 3.0\n'
     )
-    out = runner.run(toml, tmp_path / "out", replicates=1, progress=False)
     sc = dataclasses.replace(runner.load_scenario(toml), replicates=1)
     inp = runner.build_inputs(sc)
+    res = runner.simulate_scenario(inp, progress=False)
+    out = runner.write_outputs(res, tmp_path / "out")
     rep = _rows(out / "draw_control_report.csv")
     names = list(inp.drawpoints.names)
     P, D = inp.schedule.shape
@@ -112,7 +113,6 @@ def test_rule_summary_and_map_give_one_hod(quiet_demo, tmp_path):
     cell_t = float(np.asarray(inp.block_model.cell_tonnes).max())
     assert np.all(np.abs(hod_s - get["hod_given_m"][-1]) <= 0.5 * cell_t / tpm + 1e-9)
     # the map: the summary's HOD per period, the same as the report's
-    res = runner.simulate_scenario(inp, progress=False)
     s = runner._report.drawpoint_summary(inp, res.states, res.history, (10, 90))
     np.testing.assert_allclose(s.per_replicate["hod_m_by_period"][0], get["hod_m"],
                                rtol=1e-12)  # fmt: skip
