@@ -81,8 +81,10 @@ class DrawColumns:
     radius_from: str
 
     def hod_m(self, tonnes) -> np.ndarray:
-        """HOD, m, of cumulative tonnes ``(..., D)``."""
-        return np.asarray(tonnes, float) / self.tonnes_per_m
+        """HOD, m, of cumulative tonnes ``(..., D)`` (NaN where the drawpoint's
+        level has no caved tonnes in its area: no HOD is defined)."""
+        tpm = np.where(self.tonnes_per_m > 0, self.tonnes_per_m, np.nan)
+        return np.asarray(tonnes, float) / tpm
 
     def hod_pct(self, tonnes) -> np.ndarray:
         """HOD as % of the draw column (NaN where the column is empty)."""
