@@ -234,3 +234,81 @@ def test_controlled_scan_closes_an_exhausted_drawpoint():
         rtol=1e-12,
     )
     assert float(fs.owed[0]) == 0.0
+
+
+def test_band_hand_worked_line_of_three():
+    """A - B - C in a line (A, C both neighbours of B only), 100 t/m each, band
+    2 m, B's rate 100 t (1 m) per period, A and C unlimited. By hand: B can reach
+    1 m, so A and C can reach 1 + 2 = 3 m (300 t). Asked 900 t: 300, 100, 300
+    given, 200 carried (pass 1: 200, 100, 200 under the band from 0 m; pass 2:
+    100, 0, 100 from B's 1 m; pass 3 places nothing). Asked 400 t: equal shares,
+    B capped: 400 = 100 + 2 x 150: 150, 100, 150 in one pass. The old rule (one
+    pass: the band from the start-of-period HODs) gave 200, 100, 200 for the
+    first, carrying 400 t."""
+    nb = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], bool)
+    ctrl = pl.DrawControl(
+        1e3, np.full(3, 100.0), np.array([np.inf, 100.0, np.inf]), None,
+        pl.UniformityBand(2.0, nb),
+    )  # fmt: skip
+    st = pl.init_draw_control(ctrl)
+    given, nxt, info = pl.draw_rule(900.0, st, ctrl)
+    np.testing.assert_allclose(np.asarray(given), [300.0, 100.0, 300.0], rtol=1e-12)
+    assert float(nxt.carried_t) == pytest.approx(200.0, rel=1e-12)
+    assert [pl.LIMIT_NAMES[k] for k in np.asarray(info.limit)] == [
+        "band", "rate", "band",
+    ]  # fmt: skip
+    given, _, _ = pl.draw_rule(400.0, st, ctrl)
+    np.testing.assert_allclose(np.asarray(given), [150.0, 100.0, 150.0], rtol=1e-12)
+    # over two periods B (the slow one) holds A and C within 2 m of it: 2 m and 4 m
+    sched, info, _ = pl.plan_schedule(jnp.full(2, 900.0), ctrl)
+    np.testing.assert_allclose(np.asarray(info.hod_m)[-1], [4.0, 2.0, 4.0])
+
+
+def test_band_does_not_cap_the_advance():
+    """Neighbours that can all advance advance together: with 3 m per period of
+    room under the rate and a 0.5 m band, every drawpoint of an equal layout
+    advances 3 m per period, not 0.5 m (the old rule's rate cap)."""
+    xy, nb = _layout(4, 3)
+    D = len(xy)
+    ctrl = pl.DrawControl(1e3, np.full(D, 100.0), 300.0, None,
+                          pl.UniformityBand(0.5, nb))  # fmt: skip
+    sched, info, final = pl.plan_schedule(jnp.full(5, 300.0 * D), ctrl)
+    np.testing.assert_allclose(np.asarray(sched), 300.0, rtol=1e-12)
+    assert float(final.carried_t) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_band_invariant_with_sequenced_opening(seed):
+    """Random tonnes per m, rates, HOD limits and openings: at the end of each
+    period live neighbours that started it within the band end within it, and a
+    drawpoint that started above the band over a live neighbour either did not
+    advance or ended within the band of it."""
+    rng = np.random.default_rng(seed)
+    xy, nb = _layout(4, 3)
+    D, P, band = len(xy), 20, 1.0
+    tpm = rng.uniform(50, 150, D)
+    ctrl = pl.DrawControl(
+        rng.uniform(6, 15, D), tpm, rng.uniform(50, 400, D),
+        rng.integers(0, 6, D), pl.UniformityBand(band, nb),
+    )  # fmt: skip
+    targets = rng.uniform(500, 3000, P)
+    st = pl.init_draw_control(ctrl)
+    nbs = np.asarray(ctrl.strategy.neighbours)
+    rule = jax.jit(pl.draw_rule)
+    waited = 0
+    for p in range(P):
+        h0 = np.asarray(st.drawn_t) / tpm
+        live = (np.asarray(ctrl.open_period) <= p) & (
+            np.asarray(st.drawn_t) < np.asarray(ctrl.hod_limit_m) * tpm * (1 - 1e-12)
+        )
+        given, st, info = rule(targets[p], st, ctrl)
+        h1 = np.asarray(info.hod_m)
+        for a in range(D):
+            for b in range(D):
+                if not (nbs[a, b] and live[a] and live[b]):
+                    continue
+                if h1[a] > h0[a] + 1e-12:
+                    assert h1[a] - h1[b] <= band + 1e-9, (p, a, b)
+                elif h0[a] - h0[b] > band:
+                    waited += 1
+    assert waited > 0  # the case of a drawpoint waiting for a neighbour occurs

@@ -18,6 +18,8 @@ exactly by sorting the levels at which drawpoints saturate)::
     tonnes_d = min(cap_d, lambda w_d),   sum_d tonnes_d = min(T, sum_d cap_d)
     cap_d    = min(max_rate_d, hod_limit_d * tonnes_per_m_d - drawn_d, band_d)
 
+(``band_d``: strategy ``UniformityBand`` only, which places the total in
+passes, below)
 and ``T - sum_d tonnes_d`` is carried to the next period. ``drawn_d`` counts the
 tonnes given so far (what the simulator draws plus what it still owes: the flow
 kernel draws whole cells and carries the rest, so the HOD it reports is within
@@ -25,10 +27,27 @@ half a cell of this one).
 
 Strategies: :class:`Uniform` (equal shares over every drawpoint),
 :class:`Sequenced` (equal shares over the drawpoints opened so far, in the order
-of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, and no
-drawpoint may get ahead of the lowest HOD of its active neighbours by more than
-``band_m``) and :class:`Scheduled` (shares in proportion to a requested split,
-e.g. a schedule's row).
+of ``DrawControl.open_period``), :class:`UniformityBand` (sequenced, and live
+neighbours kept within ``band_m`` of each other's HOD) and :class:`Scheduled`
+(shares in proportion to a requested split, e.g. a schedule's row).
+
+The band limits the HOD *difference* between live neighbours, not the advance:
+within a period the drawpoints advance together as far as their other caps
+(maximum rate, HOD limit) and the band allow. Algorithm (:meth:`UniformityBand.
+share`): the period's total is placed in passes; each pass shares what is left
+by the strategy's weights (water-filling) under each drawpoint's remaining room
+under its rate and HOD limit and its band room from the HODs reached so far,
+``(min_{live neighbours i} HOD_i + band_m - HOD_d) * tonnes_per_m_d``; passes
+repeat until everything is placed or a pass places nothing (every drawpoint at
+its rate or HOD limit, or waiting for a neighbour), and the rest is carried.
+Since every pass keeps a drawpoint within the band of its neighbours' HODs at
+the start of the pass, and HODs only grow, at the end of the period ``HOD_p -
+HOD_i <= band_m`` for every live neighbour ``i`` of a drawpoint ``p`` that
+advanced; a drawpoint that started more than the band above a neighbour (one
+just opened) waits until the neighbour has caught up. The passes are bounded
+(:attr:`UniformityBand.max_passes`); a drawpoint advances up to ``band_m`` per
+pass while its neighbours keep up, so the bound is reached only when a period
+asks for more than ``max_passes * band_m`` of HOD: what is left is carried.
 """
 
 from __future__ import annotations
@@ -76,9 +95,12 @@ class AbstractStrategy(eqx.Module):
         """Share weights (D,) (>= 0)."""
         return jnp.ones_like(state.drawn_t)
 
-    def cap(self, control, state, eligible) -> Array:
-        """The strategy's own cap on this period's tonnes (D,)."""
-        return jnp.full_like(state.drawn_t, jnp.inf)
+    def share(self, total, weights, cap, control, state, eligible):
+        """The period's ``total`` shared under ``cap`` (D,), each drawpoint's room
+        under its rate and HOD limit: weighted water-filling (:func:`waterfill`).
+        Returns ``(tonnes (D,), strategy_cap (D,))``: the cap the strategy's own
+        rule put on each drawpoint (inf: none), for the report's ``limit``."""
+        return waterfill(total, weights, cap), jnp.full_like(cap, jnp.inf)
 
 
 class Uniform(AbstractStrategy):
@@ -95,22 +117,25 @@ class Sequenced(AbstractStrategy):
 
 
 class UniformityBand(AbstractStrategy):
-    """Sequenced opening, and neighbours kept within a band of HOD: after the
-    period, no drawpoint's HOD exceeds the lowest HOD of its active neighbours
-    (at the start of the period) by more than ``band_m``. Since HODs only grow,
-    two active neighbours then never differ by more than ``band_m`` once they
-    are within it. A neighbour counts while it is open and not closed.
+    """Sequenced opening, equal shares, and a uniformity band: at the end of the
+    period no live drawpoint that advanced has a HOD more than ``band_m`` above
+    a live neighbour's (passes of the allocation; module docstring). The band
+    does not cap the advance: neighbours advance together until a maximum rate
+    or HOD limit holds one of them back. A neighbour counts while it is open and
+    not closed.
 
     Attributes:
         band_m: the band, m (> 0).
-        neighbours: ``(D, D)`` boolean adjacency
+        neighbours: ``(D, D)`` boolean adjacency, made symmetric
             (:func:`jaxcave.planning.neighbours_within`).
+        max_passes: most allocation passes per period (static).
     """
 
     band_m: Array
     neighbours: Array
+    max_passes: int = eqx.field(static=True, default=4096)
 
-    def __init__(self, band_m: ArrayLike, neighbours: ArrayLike):
+    def __init__(self, band_m: ArrayLike, neighbours: ArrayLike, max_passes=4096):
         band = np.asarray(band_m) if not isinstance(band_m, jax.core.Tracer) else None
         if band is not None and not np.all(band > 0):
             raise ValueError(f"band_m: expected a band > 0 m, got {band_m!r}")
@@ -118,15 +143,47 @@ class UniformityBand(AbstractStrategy):
         nb = np.asarray(neighbours, bool)
         if nb.ndim != 2 or nb.shape[0] != nb.shape[1]:
             raise ValueError(f"neighbours: expected (D, D) booleans, got {nb.shape}")
-        self.neighbours = jnp.asarray(nb & ~np.eye(nb.shape[0], dtype=bool))
+        nb = nb & ~np.eye(nb.shape[0], dtype=bool)
+        self.neighbours = jnp.asarray(nb | nb.T)  # the band is symmetric
+        if int(max_passes) < 1:
+            raise ValueError(f"max_passes: expected >= 1, got {max_passes!r}")
+        self.max_passes = int(max_passes)
 
-    def cap(self, control, state, eligible):
-        hod = state.drawn_t / control.tonnes_per_m
-        live = eligible & ~_closed(control, state)
+    def _room(self, control, drawn, live):
+        """Band room (D,) t from the HODs of ``drawn`` (inf: no live neighbour)."""
+        tpm = control.tonnes_per_m
+        hod = drawn / tpm
         big = jnp.asarray(jnp.inf, hod.dtype)
-        low = jnp.min(jnp.where(self.neighbours & live[None, :], hod[None, :], big), 1)
-        room = (low + self.band_m - hod) * control.tonnes_per_m
-        return jnp.maximum(room, 0.0)  # inf where no live neighbour
+        edge = self.neighbours & live[None, :]
+        low = jnp.min(jnp.where(edge, hod[None, :], big), axis=1)
+        return jnp.maximum((low + self.band_m - hod) * tpm, 0.0)
+
+    def share(self, total, weights, cap, control, state, eligible):
+        live = eligible & ~_closed(control, state)
+        w = jnp.where(live, weights, 0.0)
+        total = jnp.maximum(total, 0.0)
+        tol = 1e-13 * (total + 1.0)
+
+        def cond(c):
+            given, left, n, placed = c
+            return (left > tol) & (placed > tol) & (n < self.max_passes)
+
+        def body(c):
+            given, left, n, _ = c
+            room = self._room(control, state.drawn_t + given, live)
+            x = waterfill(left, w, jnp.minimum(cap - given, room))
+            placed = jnp.sum(x)
+            return given + x, left - placed, n + 1, placed
+
+        zero = jnp.zeros_like(state.drawn_t)
+        inf = jnp.asarray(jnp.inf, total.dtype)
+        given, left, _, _ = jax.lax.while_loop(
+            cond, body, (zero, total, jnp.int32(0), inf)
+        )
+        # the band binds where a drawpoint below its other caps has no band room
+        room = self._room(control, state.drawn_t + given, live)
+        bound = live & (given < cap * (1 - 1e-12)) & (room <= tol) & (left > tol)
+        return given, jnp.where(bound, given, jnp.inf)
 
 
 class Scheduled(AbstractStrategy):
@@ -331,12 +388,11 @@ def draw_rule(
     hod_room = jnp.maximum(
         control.hod_limit_m * control.tonnes_per_m - state.drawn_t, 0.0
     )
-    band = st.cap(control, state, elig)
-    cap = jnp.minimum(jnp.minimum(control.max_rate_t, hod_room), band)
-    cap = jnp.where(elig, cap, 0.0)
+    other = jnp.where(elig, jnp.minimum(control.max_rate_t, hod_room), 0.0)
     w = jnp.where(elig, st.weights(control, state, request), 0.0)
     total = total_target + state.carried_t
-    given = waterfill(total, w, cap)
+    given, band = st.share(total, w, other, control, state, elig)
+    cap = jnp.minimum(other, band)
     carried = total - jnp.sum(given)
     # what bound each drawpoint: the smallest of its caps, where it is saturated
     sat = given >= cap * (1.0 - 1e-12)
