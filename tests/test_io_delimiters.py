@@ -94,9 +94,10 @@ def test_ambiguous_header(tmp_path):
 
 
 def test_decimal_comma_hint(tmp_path):
-    """A semicolon file with decimal commas is an error, not a text column."""
+    """A tab file with decimal commas is an error, not a text column (a semicolon
+    file reads them: tests/test_io_decimal_comma.py)."""
     path = tmp_path / "bm.csv"
-    path.write_text("Easting;Northing;Elevation;Cu\n0;0;0;0,5\n1;0;0;0,25\n")
+    path.write_text("Easting\tNorthing\tElevation\tCu\n0\t0\t0\t0,5\n1\t0\t0\t0,25\n")
     with pytest.raises(InputError, match=r"not a number \(a decimal comma\?") as info:
         read_block_model_csv(path)
     assert (info.value.line, info.value.column, info.value.value) == (2, "Cu", "0,5")

@@ -281,6 +281,7 @@ def read_block_model_csv(
     missing_values: Sequence[float] = MISSING_VALUES,
     full: bool = False,
     bearing_deg: float = 0.0,
+    decimal: str | None = None,
     _slow: bool = False,
 ) -> BlockModelTable:
     """Read a block model CSV (block or sub-block centroids) into arrays.
@@ -316,6 +317,9 @@ def read_block_model_csv(
             axis, for a model whose axes are turned from Easting/Northing; the
             file's world coordinates are turned into the model frame
             (:meth:`BlockModelTable.to_model_frame`) before gridding.
+        decimal: the decimal separator (``docs/formats.md``): None reads
+            decimal commas in semicolon-separated files only; ``","`` in any
+            file not separated by commas; ``"."`` never.
         _slow: private: the reference per-cell path (same results and messages,
             about 5x slower), kept for ``benchmarks/io.py`` and the tests.
 
@@ -332,7 +336,7 @@ def read_block_model_csv(
     if not (np.isfinite(bearing_deg)):
         raise ValueError(f"bearing_deg={bearing_deg!r}: expected a finite angle")
     sentinels = np.asarray([float(v) for v in missing_values], np.float64)
-    table = read_csv(path, what="block model", slow=_slow)
+    table = read_csv(path, what="block model", slow=_slow, decimal=decimal)
     if not table.lines:
         raise InputError(table.path, "the block model has no blocks", line=None)
     roles = {**COORDINATE_ALIASES, **DENSITY_ALIASES, **SIZE_ALIASES}

@@ -29,6 +29,7 @@ def read_cave_shapes(
     *,
     layers: Sequence[str] | None = None,
     missing: float | None = None,
+    decimal: str | None = None,
 ) -> np.ndarray:
     """One cave shape per file, in period order: ``(S, nx, ny, nz)`` booleans.
 
@@ -39,6 +40,7 @@ def read_cave_shapes(
         layers: DXF layers to read (every DXF of the list); default all.
         missing: surface CSVs: elevation of plan cells absent from a file (e.g.
             ``-numpy.inf``: not caved); default None: an error.
+        decimal: surface CSVs: the decimal separator (:func:`read_block_model_csv`).
 
     Raises:
         InputError: from the readers (naming the file), or an empty list.
@@ -51,7 +53,7 @@ def read_cave_shapes(
         if p.suffix.lower() == ".dxf":
             m = read_cave_dxf(p, block_model, layers=layers)
         else:
-            m = read_cave_surface_csv(p, block_model, missing=missing)
+            m = read_cave_surface_csv(p, block_model, missing=missing, decimal=decimal)
         out.append(np.asarray(m, bool))
     return np.stack(out)
 
@@ -71,6 +73,7 @@ def read_cave_surface_periods_csv(
     periods: Sequence[str],
     *,
     missing: float | None = None,
+    decimal: str | None = None,
 ) -> dict[int, np.ndarray]:
     """Cave-back surfaces of several periods from one CSV with a period column.
 
@@ -85,6 +88,7 @@ def read_cave_surface_periods_csv(
         block_model: gives the grid.
         periods: the schedule's period labels, in order.
         missing: elevation of plan cells a period leaves out (default: an error).
+        decimal: the decimal separator, as in :func:`read_block_model_csv`.
 
     Returns:
         ``{schedule period index: (nx, ny, nz) mask}`` for the periods in the file.
@@ -93,7 +97,7 @@ def read_cave_surface_periods_csv(
         InputError: missing columns, a period not in the schedule (line, column,
             value), and every error of the surface reader (naming the period).
     """
-    table = read_csv(path, what="cave surfaces by period")
+    table = read_csv(path, what="cave surfaces by period", decimal=decimal)
     if not table.lines:
         raise InputError(table.path, "the cave surfaces file has no rows")
     aliases = {"period": PERIOD_ALIASES, **SURFACE_ALIASES}

@@ -32,6 +32,7 @@ def read_cave_surface_csv(
     block_model: BlockModelTable,
     *,
     missing: float | None = None,
+    decimal: str | None = None,
 ) -> np.ndarray:
     """Cave mask from a CSV of cave-back elevations on the block model's plan grid.
 
@@ -43,6 +44,7 @@ def read_cave_surface_csv(
         missing: cave-back elevation (m) for plan cells absent from the file, e.g.
             ``-numpy.inf`` for "not caved". Default None: a missing plan cell is
             an error.
+        decimal: the decimal separator, as in :func:`read_block_model_csv`.
 
     Returns:
         Boolean ``(nx, ny, nz)`` array: ``True`` where the cell centroid's elevation
@@ -52,7 +54,7 @@ def read_cave_surface_csv(
         InputError: missing columns, bad numbers, plan coordinates off the grid or
             outside it, duplicate or (with ``missing=None``) missing plan cells.
     """
-    table = read_csv(path, what="cave surface")
+    table = read_csv(path, what="cave surface", decimal=decimal)
     if not table.lines:
         raise InputError(table.path, "the cave surface has no rows")
     found = find_columns(table, SURFACE_ALIASES, required=tuple(SURFACE_ALIASES))

@@ -49,6 +49,7 @@ def read_drawpoints_csv(
     block_model: BlockModelTable | None = None,
     *,
     max_offset_cells: float | None = None,
+    decimal: str | None = None,
 ) -> list[DrawpointRecord]:
     """Read a drawpoints CSV (MassFlow / PCBC layout) into records.
 
@@ -65,6 +66,7 @@ def read_drawpoints_csv(
             within this many cells of its cell's centroid (e.g. ``0.01`` for files
             whose drawpoints are written at block centroids). Default: anywhere in
             the cell.
+        decimal: the decimal separator, as in :func:`read_block_model_csv`.
 
     Returns:
         The drawpoints in file order.
@@ -73,7 +75,7 @@ def read_drawpoints_csv(
         InputError: missing columns, bad numbers, empty or duplicate names, a
             drawpoint outside the grid or off its centroid.
     """
-    table = read_csv(path, what="drawpoints")
+    table = read_csv(path, what="drawpoints", decimal=decimal)
     if not table.lines:
         raise InputError(table.path, "the drawpoints file has no drawpoints")
     found = find_columns(

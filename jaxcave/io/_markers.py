@@ -79,14 +79,16 @@ class RecoveryTable:
     tonnes: np.ndarray
 
 
-def read_markers_csv(path: str | Path, block_model: BlockModelTable) -> MarkerTable:
+def read_markers_csv(
+    path: str | Path, block_model: BlockModelTable, *, decimal: str | None = None
+) -> MarkerTable:
     """Installed markers from a CSV (``id, Easting, Northing, Elevation``).
 
     Raises:
         InputError: missing columns, bad numbers, empty or duplicate ids, a point
             outside the block model.
     """
-    table = read_csv(path, what="installed markers")
+    table = read_csv(path, what="installed markers", decimal=decimal)
     if not table.lines:
         raise InputError(table.path, "the markers file has no rows")
     roles = {"id": MARKER_ID_ALIASES, **COORDINATE_ALIASES}
@@ -118,7 +120,11 @@ def read_markers_csv(path: str | Path, block_model: BlockModelTable) -> MarkerTa
 
 
 def read_recoveries_csv(
-    path: str | Path, markers: MarkerTable, drawpoint_names: Sequence[str]
+    path: str | Path,
+    markers: MarkerTable,
+    drawpoint_names: Sequence[str],
+    *,
+    decimal: str | None = None,
 ) -> RecoveryTable:
     """Marker recoveries from a CSV (``id, drawpoint, tonnes``), aligned with the
     installed markers.
@@ -127,7 +133,7 @@ def read_recoveries_csv(
         InputError: missing columns, an id not installed, a duplicate recovery,
             an unknown drawpoint, tonnes not finite or negative.
     """
-    table = read_csv(path, what="marker recoveries")
+    table = read_csv(path, what="marker recoveries", decimal=decimal)
     found = find_columns(table, RECOVERY_ALIASES, required=tuple(RECOVERY_ALIASES))
     K = len(markers.ids)
     index = {m: q for q, m in enumerate(markers.ids)}

@@ -61,6 +61,7 @@ def read_schedule_csv(
     drawpoint_names: Sequence[str] | None = None,
     *,
     form: Literal["auto", "long", "wide"] = "auto",
+    decimal: str | None = None,
 ) -> DrawScheduleTable:
     """Read a draw schedule in long (``period, drawpoint, tonnes``) or wide form.
 
@@ -73,6 +74,7 @@ def read_schedule_csv(
             If given, a name not in it is an error and the columns of ``tonnes``
             are exactly these names in this order (0 t where not scheduled).
         form: ``"auto"``, ``"long"`` or ``"wide"``.
+        decimal: the decimal separator, as in :func:`read_block_model_csv`.
 
     Returns:
         A :class:`DrawScheduleTable`.
@@ -88,7 +90,7 @@ def read_schedule_csv(
         known = tuple(str(n) for n in drawpoint_names)
         if len(set(known)) != len(known):
             raise ValueError("drawpoint_names: names must be unique")
-    table = read_csv(path, what="schedule")
+    table = read_csv(path, what="schedule", decimal=decimal)
     if form == "auto":
         lowered = {h.lower() for h in table.header}
         hits = [

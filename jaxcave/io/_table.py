@@ -163,12 +163,23 @@ def _delimiter(path, line: int, header: str, first_row: str | None) -> str | Non
     return present[0]
 
 
-def read_csv(path: str | Path, *, what: str, slow: bool = False) -> Table:
+def read_csv(
+    path: str | Path, *, what: str, slow: bool = False, decimal: str | None = None
+) -> Table:
     """Read a delimited text file: comma, tab, semicolon or whitespace separated.
 
     The delimiter is found on the header line (see :func:`_delimiter`). Lines
     starting with ``#`` and blank lines are skipped; a UTF-8 byte-order mark
     (Excel) is dropped. ``what`` names the file's role in messages.
+
+    ``decimal``: the decimal separator of the numbers. ``None`` (default): a
+    point, and in a semicolon-separated file also a comma (``15046,00``: there
+    the comma cannot be a field separator, so the reading is unambiguous);
+    ``","``: decimal commas in a semicolon, tab or whitespace separated file (a
+    comma-separated file is refused); ``"."``: points only (a decimal comma is
+    then reported as ``not a number (a decimal comma? ...)``). A cell is read as
+    a decimal-comma number only when the whole cell is one (``-1,5``, ``0,25e3``,
+    ``,5``); text cells are left as written. No thousands separators.
 
     The common file (no quotes, no ``#``, every row complete) is parsed in one C
     pass by ``numpy.loadtxt`` (:func:`_read_fast`); everything else, and
@@ -182,6 +193,10 @@ def read_csv(path: str | Path, *, what: str, slow: bool = False) -> Table:
     except UnicodeDecodeError as e:
         raise InputError(path, f"the {what} file is not UTF-8 text ({e})") from None
     lines = text.splitlines()
+    if decimal not in DECIMALS:
+        raise ValueError(f"decimal={decimal!r}: expected one of {DECIMALS}")
+    if decimal != "." and "," in text:
+        lines = _decimal_commas(path, lines, decimal)
     if not slow and "#" not in text:
         table = _read_fast(path, lines)
         if table is not None:
@@ -221,6 +236,47 @@ def read_csv(path: str | Path, *, what: str, slow: bool = False) -> Table:
         if len(parsed) > 1
         else tuple([] for _ in header),
     )
+
+
+DECIMALS = (None, ".", ",")
+
+
+def _cell_pattern(delimiter: str | None) -> re.Pattern:
+    """A whole cell that is a number written with a decimal comma."""
+    edge = r"\s" if delimiter is None else re.escape(delimiter) + r"\n"
+    number = r"[ \t]*[+-]?(?:\d+,\d*|,\d+)(?:[eE][+-]?\d+)?[ \t]*"
+    # only at a cell's start (after a separator or a line start) and up to its end
+    return re.compile(rf"(?<![^{edge}]){number}(?![^{edge}])")
+
+
+def _decimal_commas(path: Path, lines: list[str], decimal: str | None) -> list[str]:
+    """The lines with every decimal-comma number cell rewritten with a point.
+
+    ``decimal=None``: only in a semicolon-separated file; ``","``: in any file
+    not separated by commas. The header line is left as written.
+    """
+    h = 0
+    while h < len(lines) and (not lines[h].strip() or lines[h].lstrip()[:1] == "#"):
+        h += 1
+    if h >= len(lines):
+        return lines
+    nxt = next((x for x in lines[h + 1 :] if x.strip() and x.lstrip()[:1] != "#"), None)
+    delimiter = _delimiter(path, h + 1, lines[h], nxt)
+    if decimal is None and delimiter != ";":
+        return lines  # a comma may separate fields: read as today (points only)
+    if delimiter == ",":
+        raise InputError(
+            path,
+            "decimal=',' (decimal commas) cannot be read from a comma-separated "
+            "file: separate the fields with semicolons or tabs, or write numbers "
+            "with a decimal point",
+            line=h + 1,
+        )
+    body = "\n".join(lines[h + 1 :])
+    if "," not in body:
+        return lines
+    body = _cell_pattern(delimiter).sub(lambda m: m.group(0).replace(",", "."), body)
+    return lines[: h + 1] + body.split("\n")
 
 
 def _read_fast(path: Path, lines: list[str]) -> Table | None:

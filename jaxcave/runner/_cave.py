@@ -51,12 +51,14 @@ def build_cave(scenario, table, cave, periods) -> tuple[np.ndarray, CaveInputs]:
                 field="cave.shapes",
             )
         layers = None if cs.dxf_layers is None else list(cs.dxf_layers)
-        masks = io.read_cave_shapes(cs.shapes, table, layers=layers, missing=missing)
+        masks = io.read_cave_shapes(
+            cs.shapes, table, layers=layers, missing=missing, decimal=scenario.decimal
+        )
         for p, m in enumerate(masks):
             shapes[p] = m
     if cs.surfaces is not None:
         for p, m in io.read_cave_surface_periods_csv(
-            cs.surfaces, table, periods, missing=missing
+            cs.surfaces, table, periods, missing=missing, decimal=scenario.decimal
         ).items():
             shapes[p] = m
     first = shapes[0]

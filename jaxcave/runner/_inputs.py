@@ -122,7 +122,9 @@ def _materials(table, scenario):
 def _cave_mask(scenario: Scenario, table: io.BlockModelTable):
     """The cave mask of ``inputs.cave_surface`` or ``inputs.cave_dxf`` (or None)."""
     if scenario.cave_surface is not None:
-        return io.read_cave_surface_csv(scenario.cave_surface, table)
+        return io.read_cave_surface_csv(
+            scenario.cave_surface, table, decimal=scenario.decimal
+        )
     if scenario.cave_dxf is None:
         return None
     layers = (
@@ -151,6 +153,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         scenario.block_model,
         missing_values=scenario.missing_values,
         bearing_deg=scenario.bearing_deg,
+        decimal=scenario.decimal,
     )
     grades = _grade_names(source, scenario)
     sparse = fill_absent(
@@ -234,9 +237,11 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         cave = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.rock
     air = sparse.air if sparse.air.any() else None
     granular = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.air
-    records = tuple(io.read_drawpoints_csv(scenario.drawpoints, table))
+    records = tuple(
+        io.read_drawpoints_csv(scenario.drawpoints, table, decimal=scenario.decimal)
+    )
     names = [r.name for r in records]
-    plan = io.read_schedule_csv(scenario.schedule, names)
+    plan = io.read_schedule_csv(scenario.schedule, names, decimal=scenario.decimal)
     cave_in = None
     if scenario.cave is not None:
         cave, cave_in = build_cave(scenario, table, cave, plan.periods)

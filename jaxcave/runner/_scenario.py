@@ -81,6 +81,9 @@ class Scenario:
             an odd number of cells; None: from the drawpoint spacing.
         cave: the validated ``[cave]`` table (:class:`CaveScenario`), or None:
             the cave is the static mask.
+        decimal: ``[inputs] decimal``, the decimal separator of every input CSV:
+            None (default: a point, and a comma in semicolon-separated files),
+            ``"."`` or ``","`` (``docs/formats.md``).
     """
 
     path: Path
@@ -118,6 +121,7 @@ class Scenario:
     column_width_m: float | None = None
     cave: CaveScenario | None = None
     order: str = "sweep"
+    decimal: str | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -155,6 +159,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
             "cave_surface",
             "cave_dxf",
             "cave_dxf_layers",
+            "decimal",
         }
     ),
     "drawpoints": frozenset({"footprint_m", "drawbells"}),
@@ -279,6 +284,13 @@ def load_scenario(path: str | Path) -> Scenario:
                 "inputs.cave_dxf_layers", "expected at least one layer name", []
             )
     sparse = _sparse_keys(r)
+    decimal = r.get("inputs", "decimal", None)
+    if decimal not in (None, ".", ","):
+        raise r.error(
+            "inputs.decimal",
+            'expected "." or "," (the decimal separator of the input CSVs)',
+            decimal,
+        )
     backend = r.string("flow", "backend", "jax")
     if backend not in _BACKENDS:
         raise r.error(
@@ -322,6 +334,7 @@ def load_scenario(path: str | Path) -> Scenario:
         draw_control=parse_draw_control(path, data.get("draw_control")),
         backend=backend,
         order=order,
+        decimal=decimal,
         column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
         **sparse,
         cave=cave,
