@@ -24,6 +24,7 @@ from ._errors import ScenarioError
 from ._footprints import drawpoint_footprints
 from ._scenario import Scenario
 from ._sparse import SparseFill, fill_absent, grade_attributes
+from ._waste_grades import apply_waste_grades
 
 __all__ = ["CoupledModels", "FlowInputs", "build_inputs"]
 
@@ -180,6 +181,12 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
                 value=d,
             )
         diluent_ids.append(labels.index(d))
+    table, applied = apply_waste_grades(
+        scenario, table, material, labels, diluent_ids, grades,
+        ~(sparse.air | sparse.rock),
+    )  # fmt: skip
+    if applied:
+        sparse.counts["waste_grades"] = applied  # summary.json, the notes
 
     used = {mat_col, "density_kg_m3"}
     if scenario.d50_column is not None:

@@ -37,6 +37,7 @@ from .. import flow
 from ..flow import PeriodRecord
 from ._inputs import FlowInputs
 from ._sparse import known_name
+from ._waste_grades import waste_grade_note
 
 __all__ = [
     "CSV_FLOATS",
@@ -375,6 +376,9 @@ def input_notes(inputs: FlowInputs) -> list[str]:
                 f"{name}: missing values (rows): {parts}; left out of the "
                 "tonnage-weighted grades (tonnes of unknown grade: <grade>_unknown_t)"
             )
+        waste = waste_grade_note(name, c.get("waste_grades", []))
+        if waste is not None:
+            notes.append(waste)
         if c["bearing_deg"]:
             notes.append(
                 f"{name}: model axes at bearing {c['bearing_deg']:g} deg; fields and "

@@ -84,6 +84,9 @@ class Scenario:
         decimal: ``[inputs] decimal``, the decimal separator of every input CSV:
             None (default: a point, and a comma in semicolon-separated files),
             ``"."`` or ``","`` (``docs/formats.md``).
+        waste_grades: ``[dilution] waste_grades`` as ``(material, grade,
+            value)``: the grade given to the cells of that material whose grade
+            is missing (material None: every ``diluent`` material).
     """
 
     path: Path
@@ -122,6 +125,7 @@ class Scenario:
     cave: CaveScenario | None = None
     order: str = "sweep"
     decimal: str | None = None
+    waste_grades: tuple[tuple[str | None, str, float], ...] = ()
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -169,7 +173,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
         | {"absent_above", "absent_below", "missing_values", "bearing_deg"}
     ),
     "flow": frozenset({"n", "m", "threshold", "backend", "order"}),
-    "dilution": frozenset({"diluent", "column_width_m"}),
+    "dilution": frozenset({"diluent", "column_width_m", "waste_grades"}),
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
     # the section tables are checked by their own parsers
@@ -335,6 +339,7 @@ def load_scenario(path: str | Path) -> Scenario:
         backend=backend,
         order=order,
         decimal=decimal,
+        waste_grades=_waste_grades(r),
         column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
         **sparse,
         cave=cave,
@@ -343,6 +348,39 @@ def load_scenario(path: str | Path) -> Scenario:
 
 _BACKENDS = ("jax", "native", "auto")  # jaxcave.flow.simulate(backend=)
 _ORDERS = ("sweep", "sequential")  # jaxcave.flow.FlowParams(order=)
+
+
+def _waste_grades(r: _Reader) -> tuple[tuple[str | None, str, float], ...]:
+    """``[dilution] waste_grades``: ``{GRADE = value, ...}`` for the diluent
+    materials, or ``{MATERIAL = {GRADE = value, ...}, ...}`` per material."""
+    v = r.get("dilution", "waste_grades", None)
+    if v is None:
+        return ()
+    field = "dilution.waste_grades"
+    expected = (
+        "expected a table of grade values for the diluent materials "
+        "({CU_PCT = 0.0, ...}) or of such tables per material "
+        "({waste = {CU_PCT = 0.0}, ...})"
+    )
+    if not isinstance(v, dict) or not v:
+        raise r.error(field, expected, v)
+
+    def number(key, x, where):
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise r.error(where, f"expected a grade value (a number) for {key}", x)
+        if not math.isfinite(x):
+            raise r.error(where, "expected a finite grade value", x)
+        return float(x)
+
+    if all(not isinstance(x, dict) for x in v.values()):
+        return tuple((None, str(g), number(g, x, f"{field}.{g}")) for g, x in v.items())
+    if not all(isinstance(x, dict) and x for x in v.values()):
+        raise r.error(field, expected + "; not both", v)
+    return tuple(
+        (str(mat), str(g), number(g, x, f"{field}.{mat}.{g}"))
+        for mat, table in v.items()
+        for g, x in table.items()
+    )
 
 
 def _sparse_keys(r: _Reader) -> dict:
