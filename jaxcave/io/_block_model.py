@@ -112,6 +112,9 @@ class BlockModelTable:
             y axis; 0 for a model whose axes are Easting and Northing. The
             coordinates of the arrays (``origin_m``, :meth:`centroids`) are in the
             model frame (see :meth:`to_model_frame`).
+        resampled: the blocks did not fit cubic cells of the stated
+            ``cell_size`` (non-cubic blocks, sub-blocks across cells) and were
+            split into the cells they overlap, by volume (``docs/formats.md``).
     """
 
     origin_m: tuple[float, float, float]
@@ -126,6 +129,7 @@ class BlockModelTable:
     n_subblocked: int = 0
     coverage: np.ndarray | None = None
     bearing_deg: float = 0.0
+    resampled: bool = False
 
     @property
     def n_absent(self) -> int:
@@ -363,22 +367,36 @@ def read_block_model_csv(
     if bearing_deg != 0.0:
         coords[0], coords[1] = _rotate(coords[0], coords[1], bearing_deg)
         note = f" (in the model frame at bearing {bearing_deg:g} deg)"
+    piece_row = None  # resampled: the row of each piece (a row's part in a cell)
+    grid = None
     if sizes_given:
         sizes = [_sizes(table, found[r], slow=_slow) for r in SIZE_ALIASES]
-        index, origin, h = _sub_block_grid(table, found, axes, coords, sizes, cell_size)
+        grid = _sub_block_grid(
+            table, found, axes, coords, sizes, cell_size, fits=cell_size is None
+        )
     else:
         sizes = None
-        index, origin, h = _block_grid(
-            table, found, axes, coords, cell_size, note, full
-        )
+        spacing = _unequal_spacing(coords) if cell_size is not None else None
+        if spacing is not None:  # blocks of a x b x c m onto cubic cells
+            sizes = _block_sizes(table, found, axes, coords, spacing, note)
+        else:
+            grid = _block_grid(table, found, axes, coords, cell_size, note, full)
+    if grid is None:  # blocks that do not fit the cells: split by volume
+        index, origin, h, piece_row, volume = _resample(coords, sizes, cell_size)
+    else:
+        index, origin, h = grid
     shape = tuple(int(k.max()) + 1 for k in index)
     flat = np.ravel_multi_index(tuple(index), shape)
     n_cells = int(np.prod(shape))
     if sizes is None:
         _check_duplicates(table, found, axes, flat)
         volume = np.full(flat.size, h**3)
-    else:
+    elif piece_row is None:
         volume = sizes[0] * sizes[1] * sizes[2]
+
+    def expand(row_values):
+        return row_values if piece_row is None else row_values[piece_row]
+
     counts = np.bincount(flat, minlength=n_cells)
     present = counts > 0
     single = bool(np.all(counts <= 1))
@@ -390,10 +408,11 @@ def read_block_model_csv(
     rho = None
     if density_col is not None:
         rho = _density(table, density_col, in_t_m3="density" in found, slow=_slow)
+        rho = expand(rho)
     weight = volume * (1.0 if rho is None else rho)
     covered = np.bincount(flat, weights=volume, minlength=n_cells) / h**3
     if sizes is not None:
-        _check_overlap(table, found, axes, flat, covered, h)
+        _check_overlap(table, found, axes, flat, covered, h, piece_row)
 
     attributes: dict[str, np.ndarray] = {}
     codes: dict[str, dict[str, int]] = {}
@@ -425,6 +444,7 @@ def read_block_model_csv(
                 values, lookup = _text_column(table, j)
             elif values is None or not np.all(np.isfinite(values)):
                 values = _numbers_or_missing(table, j, slow=_slow)
+        values = expand(values)
         if lookup is not None:
             codes[name] = types.MappingProxyType(lookup)
             if single:
@@ -437,7 +457,12 @@ def read_block_model_csv(
             if sentinels.size:
                 absent |= np.isin(values, sentinels)
             if absent.any():
-                missing[name] = int(absent.sum())
+                # rows (blocks), not the pieces of a resampled block
+                missing[name] = int(
+                    absent.sum()
+                    if piece_row is None
+                    else absent[_first_piece(piece_row)].sum()
+                )
                 values = np.where(absent, np.nan, values)
             grid = _weighted_mean(flat, values, weight, n_cells, counts)
         attributes[name] = _freeze(grid, shape)
@@ -458,7 +483,88 @@ def read_block_model_csv(
         n_subblocked=0 if sizes is None else int((counts > 1).sum()),
         coverage=None if sizes is None else _freeze(covered, shape),
         bearing_deg=float(bearing_deg),
+        resampled=piece_row is not None,
     )
+
+
+def _first_piece(piece_row: np.ndarray) -> np.ndarray:
+    """The first piece of each row (pieces are in row order)."""
+    return np.flatnonzero(np.r_[True, piece_row[1:] != piece_row[:-1]])
+
+
+def _unequal_spacing(coords) -> list[float] | None:
+    """The spacing per axis where it differs between axes (else None)."""
+    spacing = [_infer_spacing(c) for c in coords]
+    given = [s for s in spacing if s is not None]
+    if not given or all(abs(s - given[0]) <= GRID_TOL * given[0] for s in given):
+        return None
+    return spacing
+
+
+def _block_sizes(table, found, axes, coords, spacing, note):
+    """Whole blocks of unequal spacing: each axis's spacing is its block size
+    (every coordinate on its own axis's grid)."""
+    sizes = []
+    for a, c, s in zip(axes, coords, spacing, strict=True):
+        if s is None:
+            raise table.error(
+                None,
+                found[a],
+                "one block along this axis and unequal spacing along the others: "
+                "its block size is unknown; give block-size columns (XINC, YINC, "
+                "ZINC)",
+            )
+        _grid_axis(table, found[a], c, s, note=note)
+        sizes.append(np.full(c.shape, s))
+    return sizes
+
+
+def _resample(coords, sizes, h: float):
+    """Blocks of any size on cubic cells of ``h`` m: each block split into the
+    cells it overlaps, the volume of each part by the overlap.
+
+    The grid's corner is the model's lowest corner on each axis. A block face
+    within ``GRID_TOL`` cells of a cell face is taken to be on it (exported
+    coordinates are rounded). The parts of a block are fractions of its volume
+    that sum to 1 (to round-off), so the tonnes and metal of every block are kept.
+
+    Returns:
+        ``(index, origin, h, piece_row, piece_volume)``: the cell of each part per
+        axis, the centroid of cell (0, 0, 0), the cell size, the row each part is
+        of (in row order), and its volume in m^3.
+    """
+    n = coords[0].size
+    cells, fracs, origin = [], [], []
+    for c, s in zip(coords, sizes, strict=True):
+        lo, hi = c - s / 2, c + s / 2
+        corner = float(lo.min())
+        ulo, uhi = (lo - corner) / h, (hi - corner) / h
+        for u in (ulo, uhi):
+            r = np.round(u)
+            u[np.abs(u - r) <= GRID_TOL] = r[np.abs(u - r) <= GRID_TOL]
+        k0 = np.floor(ulo).astype(np.int64)
+        k1 = np.maximum(np.ceil(uhi).astype(np.int64), k0 + 1)
+        k = k0[:, None] + np.arange(int((k1 - k0).max()))[None, :]
+        length = np.clip(
+            np.minimum(uhi[:, None], k + 1) - np.maximum(ulo[:, None], k), 0.0, None
+        )
+        total = length.sum(axis=1)
+        length[total == 0, 0] = 1.0  # a block thinner than the snapping: one cell
+        cells.append(k)
+        fracs.append(length / length.sum(axis=1, keepdims=True))
+        origin.append(corner + h / 2)
+    (kx, fx), (ky, fy), (kz, fz) = zip(cells, fracs, strict=True)
+    frac = fx[:, :, None, None] * fy[:, None, :, None] * fz[:, None, None, :]
+    keep = frac > 0
+    shape = frac.shape
+    piece_row = np.broadcast_to(np.arange(n)[:, None, None, None], shape)[keep]
+    index = [
+        np.broadcast_to(kx[:, :, None, None], shape)[keep],
+        np.broadcast_to(ky[:, None, :, None], shape)[keep],
+        np.broadcast_to(kz[:, None, None, :], shape)[keep],
+    ]
+    volume = (sizes[0] * sizes[1] * sizes[2])[piece_row] * frac[keep]
+    return index, origin, float(h), piece_row, volume
 
 
 def _freeze(values: np.ndarray, shape) -> np.ndarray:
@@ -485,8 +591,9 @@ def _block_grid(table, found, axes, coords, cell_size, note, full=False):
                 raise table.error(
                     None,
                     found[a],
-                    f"unequal spacing ({spacings}); jaxcave needs cubic cells "
-                    "(resample the model, or pass cell_size to check against one)",
+                    f"unequal spacing ({spacings}); jaxcave needs cubic cells: "
+                    "pass cell_size (block_model.cell_size_m) to split the blocks "
+                    "into cubic cells of that size, by volume",
                     f"{s:g} m",
                 )
     index, origin = [], []
@@ -536,9 +643,10 @@ def _sizes(table, column, *, slow):
     return values
 
 
-def _sub_block_grid(table, found, axes, coords, sizes, cell_size):
+def _sub_block_grid(table, found, axes, coords, sizes, cell_size, *, fits=True):
     """Sub-blocks: the flow cell (the largest block, cubic), each row's cell and the
-    grid origin; a sub-block must lie inside one flow cell."""
+    grid origin; a sub-block must lie inside one flow cell (``fits=False``: None
+    where one does not, or the largest blocks are off the cells: resample)."""
     names = list(SIZE_ALIASES)
     if cell_size is None:
         tops = [float(s.max()) for s in sizes]
@@ -550,7 +658,8 @@ def _sub_block_grid(table, found, axes, coords, sizes, cell_size):
                 found[names[a]],
                 "the largest blocks are not cubic (largest sizes "
                 + ", ".join(f"{t:g}" for t in tops)
-                + " m); jaxcave's flow cells are cubic: pass cell_size",
+                + " m); jaxcave's flow cells are cubic: pass cell_size (the blocks "
+                "are then split into cubic cells of that size, by volume)",
                 f"{tops[a]:g} m",
             )
     else:
@@ -560,7 +669,12 @@ def _sub_block_grid(table, found, axes, coords, sizes, cell_size):
         col = found[axes[a]]
         big = np.flatnonzero(np.abs(s - h) <= GRID_TOL * h)
         if big.size:
-            _, o = _grid_axis(table, col, c[big], h, rows=big)
+            try:
+                _, o = _grid_axis(table, col, c[big], h, rows=big)
+            except InputError:
+                if fits:
+                    raise
+                return None
         else:
             o = float(np.min(c - s / 2)) + h / 2
         corner = o - h / 2
@@ -568,6 +682,8 @@ def _sub_block_grid(table, found, axes, coords, sizes, cell_size):
         hi = (c + s / 2 - corner) / h
         k = np.floor(lo + GRID_TOL).astype(np.int64)
         straddle = np.flatnonzero((hi - k > 1 + GRID_TOL) | (s > h * (1 + GRID_TOL)))
+        if straddle.size and not fits:
+            return None
         if straddle.size:
             row = int(straddle[0])
             raise table.error(
@@ -584,11 +700,13 @@ def _sub_block_grid(table, found, axes, coords, sizes, cell_size):
     return index, origin, h
 
 
-def _check_overlap(table, found, axes, flat, covered, h):
+def _check_overlap(table, found, axes, flat, covered, h, piece_row=None):
     over = np.flatnonzero(covered > 1 + GRID_TOL)
     if over.size:
         cell = int(over[0])
         rows = np.flatnonzero(flat == cell)
+        if piece_row is not None:
+            rows = piece_row[rows]
         row = int(rows[-1])
         xyz = ", ".join(table.rows[row][found[a]] for a in axes)
         raise InputError(

@@ -155,6 +155,7 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         missing_values=scenario.missing_values,
         bearing_deg=scenario.bearing_deg,
         decimal=scenario.decimal,
+        cell_size=scenario.cell_size_m,
     )
     grades = _grade_names(source, scenario)
     sparse = fill_absent(

@@ -362,7 +362,14 @@ def input_notes(inputs: FlowInputs) -> list[str]:
                 f"plan column: {c['absent_above_rule']}; {c['absent_below']} below "
                 f"it: {c['absent_below_rule']})"
             )
-        if c["sub_blocked_cells"] or c["partly_covered_cells"]:
+        if c.get("resampled"):
+            notes.append(
+                f"{name}: blocks that do not fit cubic cells of "
+                f"{inputs.table.cell_size_m:g} m ([block_model] cell_size_m) split "
+                "into the cells they overlap, by volume (tonnes and metal kept; "
+                "a cell's grade is the tonnage-weighted grade of its parts)"
+            )
+        elif c["sub_blocked_cells"] or c["partly_covered_cells"]:
             notes.append(
                 f"{name}: sub-blocks: {c['rows']} rows read into {c['present']} flow "
                 f"cells of {inputs.table.cell_size_m:g} m; cells made of several "

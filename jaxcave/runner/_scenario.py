@@ -87,6 +87,9 @@ class Scenario:
         waste_grades: ``[dilution] waste_grades`` as ``(material, grade,
             value)``: the grade given to the cells of that material whose grade
             is missing (material None: every ``diluent`` material).
+        cell_size_m: ``[block_model] cell_size_m``, the edge (m) of the cubic
+            flow cells; blocks that do not fit them (non-cubic, sub-blocks across
+            cells) are split into them by volume. None: the blocks' own size.
     """
 
     path: Path
@@ -126,6 +129,7 @@ class Scenario:
     order: str = "sweep"
     decimal: str | None = None
     waste_grades: tuple[tuple[str | None, str, float], ...] = ()
+    cell_size_m: float | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -171,6 +175,8 @@ _SCHEMA: dict[str, frozenset[str]] = {
         {"material", "d50", "density_kg_m3", "grades"}
         # sparse models (jaxcave.runner._sparse)
         | {"absent_above", "absent_below", "missing_values", "bearing_deg"}
+        # blocks that are not cubic: the flow cell (jaxcave.io, resampled)
+        | {"cell_size_m"}
     ),
     "flow": frozenset({"n", "m", "threshold", "backend", "order"}),
     "dilution": frozenset({"diluent", "column_width_m", "waste_grades"}),
@@ -340,6 +346,7 @@ def load_scenario(path: str | Path) -> Scenario:
         order=order,
         decimal=decimal,
         waste_grades=_waste_grades(r),
+        cell_size_m=r.number("block_model", "cell_size_m", None, gt=0.0),
         column_width_m=r.number("dilution", "column_width_m", None, gt=0.0),
         **sparse,
         cave=cave,

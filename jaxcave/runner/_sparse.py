@@ -194,6 +194,7 @@ def fill_absent(
         ),
         "missing_values": dict(table.missing),
         "bearing_deg": table.bearing_deg,
+        "resampled": table.resampled,
     }
     return SparseFill(filled, table, air, rock, counts)
 
