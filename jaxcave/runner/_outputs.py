@@ -37,6 +37,7 @@ from ._cave_report import CAVE_REPORT, cave_fields, cave_summary, write_cave_out
 from ._coupling_spec import coupling_note
 from ._draw_control import draw_control_note
 from ._draw_control_report import REPORT as DRAW_CONTROL_REPORT, write_draw_control
+from ._grade_tonnage import GRADE_TONNAGE, grade_tonnage_columns
 from ._report import (
     CSV_FLOATS,
     drawpoint_summary,
@@ -184,6 +185,14 @@ def write_outputs(
     summ = drawpoint_summary(inp, result.states, result.history, sc.percentiles)
     with folder.writing(DRAWPOINT_SUMMARY) as p:
         files.append(write_csv(p, summ.columns))
+    if inp.grade_names:
+        try:
+            gt = grade_tonnage_columns(inp, result.states, sc.percentiles)
+        except ValueError as e:  # an extraction log too short for the draw
+            notes.append(f"{GRADE_TONNAGE} not written: {e}")
+        else:
+            with folder.writing(GRADE_TONNAGE) as p:
+                files.append(write_csv(p, gt))
     fields = run_fields(result) if (sc.figures or sc.fields) else None
     if result.cave is not None and fields is not None:
         fields.update(cave_fields(result))
