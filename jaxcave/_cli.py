@@ -3,7 +3,7 @@
 ``jaxcave run SCENARIO.toml --out DIR`` runs a scenario file (``docs/cli.md``);
 ``jaxcave demo`` runs the bundled example scenario; ``jaxcave check`` validates a
 scenario without running it; ``jaxcave init DIR`` copies the bundled scenario as a
-template; ``jaxcave calibrate {stress,bccm,travel}`` runs the calibrations;
+template; ``jaxcave calibrate {stress,bccm,travel,flow}`` runs the calibrations;
 ``jaxcave datasets`` lists the bundled data. Bad input prints one line naming the
 file, field and value and exits with status 2 (no traceback); outputs appear only
 complete (``jaxcave.runner``).
@@ -86,6 +86,71 @@ def _cmd_calibrate_stress(args) -> int:
             _warn_not_converged(f"the fit of test {r.model.test}", r.report)
     print(f"wrote {out / name}; ran in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _cmd_calibrate_flow(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # float64 for calibrations
+    from .io import write_csv
+    from .runner import _calibrate_flow as cf
+
+    start = time.perf_counter()
+    with _output(args) as folder:
+        say = (
+            None if args.quiet else (lambda s: print(f"jaxcave: {s}", file=sys.stderr))
+        )
+        cal = cf.calibrate_flow_markers(
+            args.scenario,
+            args.markers,
+            args.recoveries,
+            holdout=args.holdout,
+            replicates=args.replicates,
+            n0=args.n0,
+            thresholds=args.thresholds,
+            steps=args.steps,
+            seed=args.seed,
+            progress=say,
+        )
+        with folder.writing("flow_calibration.json") as p:
+            p.write_text(json.dumps(cal.summary(), indent=2) + "\n")
+        rows = cf.calibration_rows(cal)
+        with folder.writing("flow_calibration.csv") as p:
+            write_csv(
+                p,
+                {
+                    "part": [part for part, _ in rows],
+                    **{k: [r[k] for _, r in rows] for k in rows[0][1]},
+                },
+            )
+        out = folder.commit()
+    print(cal.report())
+    if not cal.identified:
+        _warn_not_converged("the flow fit", "n is not identified (see the report)")
+    print(f"wrote {out}; ran in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _thresholds(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected integers 1..18 separated by commas"
+        ) from None
+    if not values or not all(1 <= v <= 18 for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected integers 1..18")
+    return values
+
+
+def _share(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a share in [0, 1)")
+    return v
 
 
 def _output(args):
@@ -702,6 +767,41 @@ def _parser() -> argparse.ArgumentParser:
     )
     _add_force(p)
     p.set_defaults(func=_cmd_calibrate_travel)
+    p = calsub.add_parser(
+        "flow",
+        help="fit the flow rule's n to a marker trial (expected_grad)",
+        description="Fit the distance exponent n of the flow rule (and search the "
+        "void threshold) to a mine's marker trial by Newton steps with the "
+        "gradient of jaxcave.flow.expected_grad, on the mine of a scenario file; "
+        "a share of the markers is held out and predicted. Writes "
+        "flow_calibration.json and flow_calibration.csv (docs/cli.md).",
+    )
+    p.add_argument("scenario", help="scenario TOML: the mine (block model, "
+                   "drawpoints, schedule, m, order; its n is the start)")  # fmt: skip
+    p.add_argument("--markers", required=True, metavar="CSV",
+                   help="installed markers: id, Easting, Northing, Elevation",
+                   )  # fmt: skip
+    p.add_argument("--recoveries", required=True, metavar="CSV",
+                   help="recovered markers: id, drawpoint, tonnes")  # fmt: skip
+    p.add_argument("--holdout", type=_share, default=0.25, metavar="SHARE",
+                   help="share of the markers left out and predicted",
+                   )  # fmt: skip
+    p.add_argument("--replicates", type=_nonneg_int(2), default=32,
+                   help="replicates of every estimate (default 32)")  # fmt: skip
+    p.add_argument("--n0", type=float, default=None,
+                   help="starting n (default: the scenario's)")  # fmt: skip
+    p.add_argument("--thresholds", type=_thresholds, default=None, metavar="T,T",
+                   help="void thresholds searched (default: the scenario's)",
+                   )  # fmt: skip
+    p.add_argument("--steps", type=_nonneg_int(1), default=8,
+                   help="Newton steps per threshold (default 8)")  # fmt: skip
+    p.add_argument("--seed", type=_nonneg_int(0, _SEED_MAX), default=0,
+                   help="seed of the keys and of the held-out draw")  # fmt: skip
+    p.add_argument(
+        "--out", default="results/calibrate_flow", help="output folder (created)"
+    )
+    _add_force(p)
+    p.set_defaults(func=_cmd_calibrate_flow)
     _speak_everywhere(parser)
     return parser
 
@@ -750,6 +850,21 @@ def _speak_everywhere(parser: argparse.ArgumentParser) -> None:
         )  # fmt: skip
 
 
+@contextlib.contextmanager
+def _one_warning(args):
+    """Calibrations state each fit that did not converge on one line of their
+    own (:func:`_warn_not_converged`): the library's ConvergenceWarning for the
+    same fit is not printed as well."""
+    if getattr(args, "command", None) != "calibrate":
+        yield
+        return
+    from .calibration import ConvergenceWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        yield
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``jaxcave`` script; returns the exit status."""
     script = argv is None  # the console script, not a caller in-process
@@ -764,7 +879,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # -q: stdout discarded; warnings and errors (stderr) still shown
         mute = contextlib.redirect_stdout(_io.StringIO())
-        with mute if quiet else contextlib.nullcontext():
+        with mute if quiet else contextlib.nullcontext(), _one_warning(args):
             rc = args.func(args)
         if script:
             sys.stdout.flush()  # a closed pipe shows here, inside the try

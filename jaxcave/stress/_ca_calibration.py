@@ -225,24 +225,67 @@ CSV_COLUMNS = (
 )
 
 
-def calibration_table(results: list[StaticCalibration]) -> str:
-    """The fitted values beside the measured and the thesis's, as text."""
-    head = (
-        f"{'test':>4} {'model':<32} {'grid':>12} {'exp mean':>9} {'sim mean':>9} "
-        f"{'exp std':>8} {'sim std':>8} {'E fit %':>8} {'E thes %':>8} "
-        f"{'s mean':>7} {'s std':>7} {'conv':>5}"
+NOT_IDENTIFIED = "n.i."  # the table's mark of a parameter a fit did not identify
+TARGET_MET = 0.01  # relative miss of a target below which its parameter is shown
+
+
+def identified(r: StaticCalibration) -> tuple[bool, bool]:
+    """``(E, s)``: whether the fit identified E (the mean's parameter) and mu_s,
+    sigma_s (the std's): always when it converged; else where the simulated
+    statistic is within :data:`TARGET_MET` of the measured one."""
+    if r.converged:
+        return True, True
+    m = r.model
+
+    def met(sim, exp):
+        return bool(abs(sim - exp) <= TARGET_MET * abs(exp))
+
+    return (
+        met(r.sigma_sim_mean_kPa, m.sigma_exp_mean_kPa),
+        met(r.sigma_sim_std_kPa, m.sigma_exp_std_kPa),
     )
-    lines = [head]
+
+
+def calibration_table(results: list[StaticCalibration]) -> str:
+    """The fitted values beside the measured and the thesis's, as text.
+
+    Units in the headers (stresses kPa, E %, the exponent s of Eq. 4 has none).
+    A fit that stopped before its tolerances (``converged`` False) has not
+    identified the parameters whose target it missed: E is shown only where the
+    simulated mean is within :data:`TARGET_MET` of the measured one, mu_s and
+    sigma_s only where the std is; otherwise ``n.i.`` (the last iterate is in the
+    CSV, with ``converged`` 0). The simulated stresses are those of the last
+    iterate.
+    """
+    head = (
+        f"{'test':>4} {'model':<32} {'grid cells':>12} {'exp mean':>9} "
+        f"{'sim mean':>9} {'exp std':>8} {'sim std':>8} {'E fit':>7} "
+        f"{'E thesis':>8} {'mu_s':>6} {'sigma_s':>7} {'converged':>9}"
+    )
+    units = (
+        f"{'':>4} {'':<32} {'':>12} {'kPa':>9} {'kPa':>9} {'kPa':>8} {'kPa':>8} "
+        f"{'%':>7} {'%':>8} {'-':>6} {'-':>7} {'':>9}"
+    )
+    lines = [head, units]
     for r in results:
         row = r.row()
         shape = "x".join(str(n) for n in r.grid_shape)
+        e_ok, s_ok = identified(r)
+        e = f"{row['E_fit_percent']:>7.2f}" if e_ok else f"{NOT_IDENTIFIED:>7}"
+        mu = f"{row['s_mean_fit']:>6.2f}" if s_ok else f"{NOT_IDENTIFIED:>6}"
+        sd = f"{row['s_std_fit']:>7.3f}" if s_ok else f"{NOT_IDENTIFIED:>7}"
         lines.append(
             f"{row['test']:>4} {r.model.model:<32} {shape:>12} "
             f"{row['sigma_exp_mean_kPa']:>9.3f} {row['sigma_sim_mean_kPa']:>9.3f} "
             f"{row['sigma_exp_std_kPa']:>8.3f} {row['sigma_sim_std_kPa']:>8.3f} "
-            f"{row['E_fit_percent']:>8.2f} {row['E_thesis_percent']:>8.2f} "
-            f"{row['s_mean_fit']:>7.2f} {row['s_std_fit']:>7.3f} "
-            f"{str(r.converged):>5}"
+            f"{e} {row['E_thesis_percent']:>8.2f} {mu} {sd} "
+            f"{'yes' if r.converged else 'no':>9}"
+        )
+    if not all(all(identified(r)) for r in results):
+        lines.append(
+            f"{NOT_IDENTIFIED}: not identified: the fit stopped before its "
+            f"tolerances with this parameter's target missed by more than "
+            f"{100 * TARGET_MET:g} % (its last iterate is in the CSV, converged = 0)"
         )
     return "\n".join(lines)
 
