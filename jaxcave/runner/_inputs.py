@@ -24,6 +24,7 @@ from ._errors import ScenarioError
 from ._footprints import drawpoint_footprints
 from ._scenario import Scenario
 from ._sparse import SparseFill, fill_absent, grade_attributes
+from ._waste_grades import apply_waste_grades
 
 __all__ = ["CoupledModels", "FlowInputs", "build_inputs"]
 
@@ -122,7 +123,9 @@ def _materials(table, scenario):
 def _cave_mask(scenario: Scenario, table: io.BlockModelTable):
     """The cave mask of ``inputs.cave_surface`` or ``inputs.cave_dxf`` (or None)."""
     if scenario.cave_surface is not None:
-        return io.read_cave_surface_csv(scenario.cave_surface, table)
+        return io.read_cave_surface_csv(
+            scenario.cave_surface, table, decimal=scenario.decimal
+        )
     if scenario.cave_dxf is None:
         return None
     layers = (
@@ -151,6 +154,8 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         scenario.block_model,
         missing_values=scenario.missing_values,
         bearing_deg=scenario.bearing_deg,
+        decimal=scenario.decimal,
+        cell_size=scenario.cell_size_m,
     )
     grades = _grade_names(source, scenario)
     sparse = fill_absent(
@@ -177,6 +182,12 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
                 value=d,
             )
         diluent_ids.append(labels.index(d))
+    table, applied = apply_waste_grades(
+        scenario, table, material, labels, diluent_ids, grades,
+        ~(sparse.air | sparse.rock),
+    )  # fmt: skip
+    if applied:
+        sparse.counts["waste_grades"] = applied  # summary.json, the notes
 
     used = {mat_col, "density_kg_m3"}
     if scenario.d50_column is not None:
@@ -239,9 +250,11 @@ def build_inputs(scenario: Scenario) -> FlowInputs:
         cave = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.rock
     air = sparse.air if sparse.air.any() else None
     granular = (np.ones(table.shape, bool) if cave is None else cave) & ~sparse.air
-    records = tuple(io.read_drawpoints_csv(scenario.drawpoints, table))
+    records = tuple(
+        io.read_drawpoints_csv(scenario.drawpoints, table, decimal=scenario.decimal)
+    )
     names = [r.name for r in records]
-    plan = io.read_schedule_csv(scenario.schedule, names)
+    plan = io.read_schedule_csv(scenario.schedule, names, decimal=scenario.decimal)
     cave_in = None
     if scenario.cave is not None:
         solid = sparse.rock if sparse.rock.any() else None

@@ -43,6 +43,7 @@ from ..flow import PeriodRecord
 from ._draw_column import DrawColumns, run_draw_columns
 from ._inputs import FlowInputs
 from ._sparse import known_name
+from ._waste_grades import waste_grade_note
 
 __all__ = [
     "CSV_FLOATS",
@@ -398,7 +399,14 @@ def input_notes(inputs: FlowInputs) -> list[str]:
                 f"plan column: {c['absent_above_rule']}; {c['absent_below']} below "
                 f"it: {c['absent_below_rule']})"
             )
-        if c["sub_blocked_cells"] or c["partly_covered_cells"]:
+        if c.get("resampled"):
+            notes.append(
+                f"{name}: blocks that do not fit cubic cells of "
+                f"{inputs.table.cell_size_m:g} m ([block_model] cell_size_m) split "
+                "into the cells they overlap, by volume (tonnes and metal kept; "
+                "a cell's grade is the tonnage-weighted grade of its parts)"
+            )
+        elif c["sub_blocked_cells"] or c["partly_covered_cells"]:
             notes.append(
                 f"{name}: sub-blocks: {c['rows']} rows read into {c['present']} flow "
                 f"cells of {inputs.table.cell_size_m:g} m; cells made of several "
@@ -412,6 +420,9 @@ def input_notes(inputs: FlowInputs) -> list[str]:
                 f"{name}: missing values (rows): {parts}; left out of the "
                 "tonnage-weighted grades (tonnes of unknown grade: <grade>_unknown_t)"
             )
+        waste = waste_grade_note(name, c.get("waste_grades", []))
+        if waste is not None:
+            notes.append(waste)
         if c["bearing_deg"]:
             notes.append(
                 f"{name}: model axes at bearing {c['bearing_deg']:g} deg; fields and "

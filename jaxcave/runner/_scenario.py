@@ -83,6 +83,15 @@ class Scenario:
             nearest-drawpoint spacing.
         cave: the validated ``[cave]`` table (:class:`CaveScenario`), or None:
             the cave is the static mask.
+        decimal: ``[inputs] decimal``, the decimal separator of every input CSV:
+            None (default: a point, and a comma in semicolon-separated files),
+            ``"."`` or ``","`` (``docs/formats.md``).
+        waste_grades: ``[dilution] waste_grades`` as ``(material, grade,
+            value)``: the grade given to the cells of that material whose grade
+            is missing (material None: every ``diluent`` material).
+        cell_size_m: ``[block_model] cell_size_m``, the edge (m) of the cubic
+            flow cells; blocks that do not fit them (non-cubic, sub-blocks across
+            cells) are split into them by volume. None: the blocks' own size.
     """
 
     path: Path
@@ -120,6 +129,9 @@ class Scenario:
     tributary_radius_m: float | None = None
     cave: CaveScenario | None = None
     order: str = "sequential"
+    decimal: str | None = None
+    waste_grades: tuple[tuple[str | None, str, float], ...] = ()
+    cell_size_m: float | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -157,6 +169,7 @@ _SCHEMA: dict[str, frozenset[str]] = {
             "cave_surface",
             "cave_dxf",
             "cave_dxf_layers",
+            "decimal",
         }
     ),
     "drawpoints": frozenset({"footprint_m", "drawbells", "tributary_radius_m"}),
@@ -164,9 +177,11 @@ _SCHEMA: dict[str, frozenset[str]] = {
         {"material", "d50", "density_kg_m3", "grades"}
         # sparse models (jaxcave.runner._sparse)
         | {"absent_above", "absent_below", "missing_values", "bearing_deg"}
+        # blocks that are not cubic: the flow cell (jaxcave.io, resampled)
+        | {"cell_size_m"}
     ),
     "flow": frozenset({"n", "m", "threshold", "backend", "order"}),
-    "dilution": frozenset({"diluent", "column_width_m"}),
+    "dilution": frozenset({"diluent", "column_width_m", "waste_grades"}),
     "run": frozenset({"replicates", "seed", "percentiles"}),
     "outputs": frozenset({"figures", "fields"}),
     # the section tables are checked by their own parsers
@@ -286,6 +301,13 @@ def load_scenario(path: str | Path) -> Scenario:
             r.get("dilution", "column_width_m"),
         )
     sparse = _sparse_keys(r)
+    decimal = r.get("inputs", "decimal", None)
+    if decimal not in (None, ".", ","):
+        raise r.error(
+            "inputs.decimal",
+            'expected "." or "," (the decimal separator of the input CSVs)',
+            decimal,
+        )
     backend = r.string("flow", "backend", "jax")
     if backend not in _BACKENDS:
         raise r.error(
@@ -331,6 +353,9 @@ def load_scenario(path: str | Path) -> Scenario:
         backend=backend,
         order=order,
         tributary_radius_m=r.number("drawpoints", "tributary_radius_m", None, gt=0.0),
+        decimal=decimal,
+        waste_grades=_waste_grades(r),
+        cell_size_m=r.number("block_model", "cell_size_m", None, gt=0.0),
         **sparse,
         cave=cave,
     )
@@ -338,6 +363,39 @@ def load_scenario(path: str | Path) -> Scenario:
 
 _BACKENDS = ("jax", "native", "auto")  # jaxcave.flow.simulate(backend=)
 _ORDERS = ("sweep", "sequential")  # jaxcave.flow.FlowParams(order=)
+
+
+def _waste_grades(r: _Reader) -> tuple[tuple[str | None, str, float], ...]:
+    """``[dilution] waste_grades``: ``{GRADE = value, ...}`` for the diluent
+    materials, or ``{MATERIAL = {GRADE = value, ...}, ...}`` per material."""
+    v = r.get("dilution", "waste_grades", None)
+    if v is None:
+        return ()
+    field = "dilution.waste_grades"
+    expected = (
+        "expected a table of grade values for the diluent materials "
+        "({CU_PCT = 0.0, ...}) or of such tables per material "
+        "({waste = {CU_PCT = 0.0}, ...})"
+    )
+    if not isinstance(v, dict) or not v:
+        raise r.error(field, expected, v)
+
+    def number(key, x, where):
+        if isinstance(x, bool) or not isinstance(x, int | float):
+            raise r.error(where, f"expected a grade value (a number) for {key}", x)
+        if not math.isfinite(x):
+            raise r.error(where, "expected a finite grade value", x)
+        return float(x)
+
+    if all(not isinstance(x, dict) for x in v.values()):
+        return tuple((None, str(g), number(g, x, f"{field}.{g}")) for g, x in v.items())
+    if not all(isinstance(x, dict) and x for x in v.values()):
+        raise r.error(field, expected + "; not both", v)
+    return tuple(
+        (str(mat), str(g), number(g, x, f"{field}.{mat}.{g}"))
+        for mat, table in v.items()
+        for g, x in table.items()
+    )
 
 
 def _sparse_keys(r: _Reader) -> dict:
