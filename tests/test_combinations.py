@@ -297,12 +297,8 @@ def test_combination(tmp_path_factory, row):
             _same(res.frag_report, again.frag_report)
 
 
-# seams-hod (issue 23 item 2) makes the rule's HOD and the summary's one; until
-# that branch is merged the rule's tributary-area HOD and the summary's draw column
-# differ (the issue's 30.0 m against 12.3 m), so this assertion is expected to fail
-# here. Remove the xfail when seams-hod's branch is merged (not strict: a row
-# where the two happen to agree must not fail the suite meanwhile).
-@pytest.mark.xfail(strict=False, reason="one HOD: seams-hod's fix (issue 23 item 2)")
+# One HOD: the draw-control rule's HOD at the end of the run equals the summary's
+# (both from jaxcave.runner._draw_column), to the one cell the simulator draws whole.
 @pytest.mark.parametrize("row", _params([r for r in ROWS if r[2] != "none"]))
 def test_one_hod_across_rule_and_summary(tmp_path_factory, row):
     res, out, _ = _run(tmp_path_factory, row)
