@@ -20,8 +20,31 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+  - attr_list
+  - md_in_html
+  # equations: $...$ and $$...$$ in the Markdown become .arithmatex elements that
+  # the vendored KaTeX typesets (docs/javascripts/katex/README.md: version, licence)
   - pymdownx.arithmatex:
       generic: true
+
+extra_css:
+  - javascripts/katex/katex.min.css
+  - stylesheets/extra.css
+
+extra_javascript:
+  - javascripts/katex/katex.min.js
+  - javascripts/katex/contrib/auto-render.min.js
+  - javascripts/katex-render.js
+
+# the notebooks of notebooks/ as executed pages (docs/hooks/notebooks.py); the hook
+# writes the executed copies to docs/notebooks/ (not committed) and fits the nav's
+# notebook entries to the notebooks present
+hooks:
+  - docs/hooks/notebooks.py
+
+exclude_docs: |
+  hooks/
+  javascripts/katex/README.md
 
 validation:
   omitted_files: warn
@@ -31,6 +54,12 @@ validation:
 
 plugins:
   - search
+  # renders the executed copies; never executes (the hook does, with a cache)
+  - mkdocs-jupyter:
+      include: ["notebooks/*.ipynb"]
+      execute: false
+      include_source: true
+      ignore_h1_titles: true
   - mkdocstrings:
       handlers:
         python:
@@ -54,6 +83,13 @@ plugins:
 
 nav:
   - Home: index.md
+  - Guided paths:
+      - Your mine in ten minutes: notebooks/your_mine.ipynb
+      - Calibrate a model by gradients:
+          - The path: calibrate-by-gradients.md
+          - 1. Stress by jax.grad: notebooks/calibrate_stress.ipynb
+          - 2. Flow by expected_grad: notebooks/calibrate_flow.ipynb
+          - 3. Ensembles by vmap: notebooks/flow_ensemble.ipynb
   - Getting started: getting-started.md
   - Command line and scenario files: cli.md
   - How the runner is built: runner.md
@@ -66,8 +102,23 @@ nav:
       - Fragmentation during flow: fragmentation_during_flow.md
       - Planning relations and draw control: planning.md
   - Calibration: calibration.md
+  # executed notebooks (docs/hooks/notebooks.py): an entry whose notebook is absent
+  # is dropped, and a notebook in notebooks/ that is listed nowhere is added here
+  - Notebooks:
+      - BCCM calibration: notebooks/calibrate_bccm.ipynb
+      - Travel-distance breakage: notebooks/travel_distance.ipynb
+      - Fines migration: notebooks/fines_migration.ipynb
   - Performance: performance.md
   - Data: data.md
   - Input formats: formats.md
   - Reliability: reliability.md
-  - API reference: api.md
+  - API reference:
+      - Overview: api.md
+      - Stress: api/stress.md
+      - Comminution: api/comminution.md
+      - Gravity flow: api/flow.md
+      - Coupled flow: api/coupled.md
+      - Calibration: api/calibration.md
+      - Planning: api/planning.md
+      - Scenario runs and files: api/io.md
+      - Data: api/data.md
