@@ -128,6 +128,7 @@ window.addEventListener("load", function () {
       ).map(function (el) { return el.textContent.slice(0, 80); }));
     var out = document.createElement("pre");
     out.id = "docs-check";
+    out.style.display = "none";  // read by --dump-dom, kept out of the screenshots
     out.textContent = JSON.stringify({
       katex: document.querySelectorAll(".katex").length,
       katex_display: document.querySelectorAll(".katex-display").length,
