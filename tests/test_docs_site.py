@@ -217,7 +217,7 @@ def _open(url: str, shot: pathlib.Path, profile: pathlib.Path) -> dict:
         text=True,
         timeout=180,
     ).stdout
-    m = re.search(r'<pre id="docs-check">(.*?)</pre>', dom, re.S)
+    m = re.search(r'<pre id="docs-check"[^>]*>(.*?)</pre>', dom, re.S)
     assert m, f"{url}: the page's scripts did not finish (no probe output)"
     import html
 
