@@ -25,12 +25,16 @@ carries from the lab to the mine, so a shorter mine tau is equivalent to scaled-
 rates. The selection function is relative to the top sieve (u = ln(x_j/x_1)), so it
 is applied to the mine sieve series unchanged (an interpretation).
 
-Writes results/bccm_mine_cases.csv and results/bccm_mine_cases.png.
-Run: python experiments/bccm_mine_cases.py
+Writes results/bccm_mine_cases.csv and results/bccm_mine_cases.png, and the table
+docs/comminution.md includes (results/bccm_mine_cases.json).
+Run: python experiments/bccm_mine_cases.py; ``--quick`` (CI) runs the same
+(deterministic, seconds) into results/quick/ and checks every d50/d80 of the table
+against docs/generated/bccm_mine_cases.json within 0.1 % (the ODE solve in float64).
 """
 
 import csv
 import os
+import sys
 import time
 
 import jax
@@ -46,6 +50,7 @@ import numpy as np  # noqa: E402
 import scipy.optimize  # noqa: E402
 
 import jaxcave.comminution as cm  # noqa: E402
+from jaxcave import _docs  # noqa: E402
 from jaxcave.data import load_bccm_mine_cases  # noqa: E402
 from jaxcave.stress import janssen_vertical_stress  # noqa: E402
 
@@ -88,9 +93,10 @@ def rh_reproducing(load_MPa, z_m):
     return scipy.optimize.brentq(lambda r: janssen_MPa(z_m, r) - load_MPa, 0.1, 1e5)
 
 
-def main():
+def main(quick=False):
     t0 = time.time()
-    os.makedirs("results", exist_ok=True)
+    out = "results/quick" if quick else "results"
+    os.makedirs(out, exist_ok=True)
     model = cm.bccm_preset("A", "normalized", dtype=jnp.float64)
     k = jnp.arange(N_SIEVES, dtype=jnp.float64)
     sizes = TOP_SIZE_MM * 2.0 ** (-k / 2)
@@ -117,7 +123,7 @@ def main():
 
         return jax.vmap(one)(taus)
 
-    cases, rows = [], []
+    cases, rows, trows, head = [], [], [], {}
     print(f"{'mine':22s} {'H m':>5s} {'load':>5s} {'Janss':>6s} {'Rh fit':>7s} "
           f"{'tau d':>7s} | d50/d80 mm at f = 1.5 %, 3.7 %, 100 %")  # fmt: skip
     for case in load_bccm_mine_cases():
@@ -134,6 +140,14 @@ def main():
             cases.append((label, d))
             pick = [int(np.argmin(np.abs(FACTORS - f))) for f in THESIS_FACTORS]
             cells = ", ".join(f"{d[i, 0]:.0f}/{d[i, 1]:.0f}" for i in pick)
+            trows.append([label, f"{H:.0f}", f"{sigma:.1f}", f"{sj:.2f}",
+                          "-" if rh is None else f"{rh:.0f}", f"{tau:.0f}"]
+                         + [f"{d[i, 0]:.0f} / {d[i, 1]:.0f}" for i in pick])  # fmt: skip
+            for i, f in zip(pick, THESIS_FACTORS, strict=True):
+                for j, q in enumerate(("d50", "d80")):
+                    head[f"{label} {q} f={f:g}"] = dict(
+                        value=float(d[i, j]), tol=1e-3 * float(d[i, j]), why="0.1 %"
+                    )
             rh_s = "-" if rh is None else f"{rh:.0f}"
             print(f"{case.mine_sector[:22]:22s} {H:5.0f} {sigma:5.1f} {sj:6.2f} "
                   f"{rh_s:>7s} {tau:7.0f} | {cells}")  # fmt: skip
@@ -142,7 +156,7 @@ def main():
                              sigma, sj, "" if rh is None else f"{rh:.2f}", tau, f, t,
                              d50, d80])  # fmt: skip
 
-    with open("results/bccm_mine_cases.csv", "w", newline="") as fh:
+    with open(f"{out}/bccm_mine_cases.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["mine_sector", "height_m", "height_assumed", "vertical_load_MPa",
                     "janssen_MPa", "rh_reproducing_load_m", "tau_eq11_day",
@@ -162,7 +176,7 @@ def main():
         ax.set_title(f"rock type A (normalized), {name}")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig("results/bccm_mine_cases.png", dpi=120)
+    fig.savefig(f"{out}/bccm_mine_cases.png", dpi=120)
     print(
         "\nload = Table 5 (used in the model); Janss = Janssen at z = H with the "
         "Paper 3 geometry; Rh fit = R_h (m) that reproduces the Table 5 load at z = H "
@@ -172,10 +186,21 @@ def main():
         f"Janssen asymptote (z -> inf) with the Paper 3 geometry: "
         f"{janssen_MPa(1e5):.2f} MPa, below every Table 5 load but Esmeralda's."
     )
-    print(
-        f"wrote results/bccm_mine_cases.csv and .png; ran in {time.time() - t0:.1f} s"
-    )
+    _docs.write_table(
+        "bccm_mine_cases",
+        "Rock type A (normalized) on the Table 5 mine cases: predicted d50 / d80 (mm) "
+        "at residence-time factors f = 1.5 %, 3.7 % and 100 % of Eq. 11; role: predict",
+        ["mine (H; * assumed)", "H (m)", "load (MPa, Table 5)", "Janssen (MPa)",
+         "R_h reproducing the load (m)", "tau Eq. 11 (day)", "f = 1.5 %",
+         "f = 3.7 %", "f = 100 %"],
+        trows, quick=quick, headline=head,
+        notes="Primary PSD, density, drawpoint area and draw rate are assumptions "
+        "(the script's docstring); the thesis tabulates none of them.",
+    )  # fmt: skip
+    print(f"wrote {out}/bccm_mine_cases.csv and .png; ran in {time.time() - t0:.1f} s")
+    if quick:
+        _docs.finish_quick("bccm_mine_cases")
 
 
 if __name__ == "__main__":
-    main()
+    main(quick="--quick" in sys.argv[1:])

@@ -7,7 +7,11 @@ sqrt(MSE) with --table4-noise), both models fitted to both.
 Writes results/bccm_rock_types.csv, results/bccm_selection.png,
 results/bccm_breakage.png.
 Run: python experiments/bccm_rock_types.py [--table4-noise] [--all]
-(default: rocks A and C for the F test, about 2 min on 2 cores; --all: A-D)
+(default: rocks A and C for the F test, about 2 min on 2 cores; --all: A-D;
+--quick (CI): rock A only, into results/quick/, checked against the generated table
+docs/generated/bccm_ftest.json: the predicted d50s are closed-form (1e-6 relative) and
+the fits deterministic (MSEs within 2 % relative, F within 5 %: LM stopped at its
+step budget moves by float reordering only))
 """
 
 import csv
@@ -27,6 +31,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxcave.comminution as cm  # noqa: E402
+from jaxcave import _docs  # noqa: E402
 from jaxcave.data import load_bccm_ftest  # noqa: E402
 
 #: LM steps of each normalized stage and of the non-normalized fit
@@ -59,7 +64,9 @@ def _ftest_on_synthetic(truth, start, sizes, feed, pressures, sd, seed=7):
 
 def main():
     t0 = time.time()
-    os.makedirs("results", exist_ok=True)
+    quick = "--quick" in sys.argv
+    out = "results/quick" if quick else "results"
+    os.makedirs(out, exist_ok=True)
     sizes, feed = cm.paper1_sieves(), cm.paper1_feed()
     x = np.asarray(sizes)
     fig_s, ax_s = plt.subplots(figsize=(6, 4))
@@ -86,14 +93,14 @@ def main():
     ax_s.set_xlabel("size (mm)")
     ax_s.set_ylabel("S / sigma_v (1/(day MPa))")
     ax_s.legend(fontsize=6)
-    fig_s.savefig("results/bccm_selection.png", dpi=120)
+    fig_s.savefig(f"{out}/bccm_selection.png", dpi=120)
     ax_b.set_xlabel("x_i / x_1")
     ax_b.set_ylabel("B_i1")
     ax_b.legend(fontsize=6)
-    fig_b.savefig("results/bccm_breakage.png", dpi=120)
+    fig_b.savefig(f"{out}/bccm_breakage.png", dpi=120)
 
     noise = "table4" if "--table4-noise" in sys.argv else "small"
-    rocks = "ABCD" if "--all" in sys.argv else "AC"
+    rocks = "ABCD" if "--all" in sys.argv else "A" if quick else "AC"
     print(
         f"\nF test on synthetic data, both truths, noise: "
         f"{'Table 4 sd = sqrt(MSE)' if noise == 'table4' else 'sd = 0.5 %'}; "
@@ -127,7 +134,7 @@ def main():
                   f"{r['f']:8.2e} {r['fcrit']:6.2f} {str(r['f'] > r['fcrit']):>6s} | "
                   f"{t.mse_normalized} {t.mse_non_normalized} {t.f_value} "
                   f"{t.f_critical}")  # fmt: skip
-    with open("results/bccm_rock_types.csv", "w", newline="") as fh:
+    with open(f"{out}/bccm_rock_types.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["rock_type", "pressure_MPa", "d50_feed_mm", "d50_normalized_mm",
                     "d50_non_normalized_mm", "noise",
@@ -141,9 +148,38 @@ def main():
             b = ftests.get((r[0], "non_normalized"), nan)
             w.writerow([*r, noise, a["mse0"], a["mse1"], a["f"], b["mse0"],
                         b["mse1"], b["f"], a["fcrit"] or b["fcrit"]])  # fmt: skip
+    rel = lambda v, r, why: dict(value=v, tol=r * abs(v), why=why)  # noqa: E731
+    d50_rows, head = [], {}
+    for rock, p, d0, dn, dnn in rows:
+        d50_rows.append([rock, f"{p:g}", f"{d0:.2f}", f"{dn:.2f}", f"{dnn:.2f}"])
+        head[f"d50 {rock} {p:g} MPa normalized"] = rel(dn, 1e-6, "closed form")
+    _docs.write_table(
+        "bccm_d50", "BCCM d50 (mm) on the reconstructed lab set-up (Table 3 "
+        "parameters, tau 0.1 day); role: predict from the thesis's parameters",
+        ["rock", "pressure (MPa)", "d50 feed", "d50 normalized", "d50 non-normalized"],
+        d50_rows, quick=quick, headline=head,
+    )  # fmt: skip
+    f_rows, head = [], {}
+    for (rock, truth), r in ftests.items():
+        t = table4[rock]
+        f_rows.append([rock, truth.replace("_", "-"), r["n"], f"{r['mse0']:.4f}",
+                       f"{r['mse1']:.6f}", f"{r['f']:.3g}", f"{r['fcrit']:.2f}",
+                       "yes" if r["f"] > r["fcrit"] else "no",
+                       f"{t.mse_normalized} / {t.mse_non_normalized} / {t.f_value}"])  # fmt: skip
+        head[f"MSE0 {rock} {truth}"] = rel(r["mse0"], 0.02, "2 % (fit)")
+        head[f"F {rock} {truth}"] = rel(r["f"], 0.05, "5 % (fit)")
+    _docs.write_table(
+        "bccm_ftest", f"Normalized vs non-normalized BCCM, F test on synthetic data "
+        f"(noise {'Table 4 sd' if noise == 'table4' else 'sd 0.5 %'}); role: fit",
+        ["rock", "truth", "N", "MSE normalized (%^2)", "MSE non-normalized", "F",
+         "F crit", "reject", "thesis MSE0 / MSE1 / F (Table 4)"],
+        f_rows, quick=quick, headline=head,
+    )  # fmt: skip
     print(f"\nN here = 9 x pressures (reconstructed sieves), so N - M differs from the "
           f"thesis except for B. Ran in {time.time() - t0:.1f} s")  # fmt: skip
 
 
 if __name__ == "__main__":
     main()
+    if "--quick" in sys.argv:
+        _docs.finish_quick("bccm_rock_types")

@@ -4,7 +4,13 @@ recovery metrics on a synthetic mine whose trial was produced by the model (n = 
 Prints both tables (the numbers quoted in docs/cave.md) and writes
 results/cave_rilling.csv and results/marker_metrics.csv; with ``--fit`` (needs
 ``jaxcave.flow.expected_grad``) also fits n to the trial (results/marker_fit.csv).
-Run: python experiments/cave_and_markers.py [--fit]
+Run: python experiments/cave_and_markers.py [--fit] [--quick]
+
+Both tables are also written as results/cave_rilling.json and results/marker_metrics.json
+(the tables docs/cave.md includes). ``--quick`` (CI) runs the same (seconds: the rill
+is deterministic and the ensembles use fixed keys) into results/quick/ and checks
+every value against docs/generated/*.json to 1e-6 (relative): a change is a change of
+the model, not noise.
 """
 
 import csv
@@ -18,7 +24,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxcave import flow  # noqa: E402
+from jaxcave import _docs, flow  # noqa: E402
 from jaxcave.flow import _cave as C, _markers as M  # noqa: E402
 
 
@@ -59,7 +65,7 @@ def markers():
     cells = [(i, j, k) for i in range(nx) for j in (1, 2, 3) for k in (2, 5, 8)]
     cid = jnp.asarray([(i * ny + j) * nz + k for i, j, k in cells])
     truth, _ = flow.simulate(
-        bm, dps, sched, flow.FlowParams(4.0), key=jax.random.key(100), progress=False
+        bm, dps, sched, flow.FlowParams(4.0, order="sequential"), key=jax.random.key(100), progress=False
     )
     obs = M.synthetic_recoveries(truth, cid)
     keys = jax.random.split(jax.random.key(7), 24)
@@ -71,7 +77,8 @@ def markers():
     rows = []
     for n in (1.5, 4.0, 12.0):
         sts, _ = flow.simulate_ensemble(
-            bm, dps, sched, flow.FlowParams(n), keys=keys, progress=False
+            bm, dps, sched, flow.FlowParams(n, order="sequential"), keys=keys,
+            progress=False,
         )
         m = M.recovery_metrics(vm(sts), obs)
         rows.append({"label": "predict", "n": n} | {
@@ -91,7 +98,7 @@ def fit():
     cells = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(1, nz)]
     cid = np.array([(i * ny + j) * nz + k for i, j, k in cells])
     truth, _ = flow.simulate(
-        bm, dps, sched, flow.FlowParams(4.0), key=jax.random.key(100), progress=False
+        bm, dps, sched, flow.FlowParams(4.0, order="sequential"), key=jax.random.key(100), progress=False
     )
     obs = M.synthetic_recoveries(truth, cid)
     keys = jax.random.split(jax.random.key(7), 64)
@@ -103,22 +110,48 @@ def fit():
 
 
 def _write(path, rows):
-    os.makedirs("results", exist_ok=True)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
 
 
+def _table(name, title, rows, quick):
+    cols = list(rows[0])
+    head = {}
+    for i, r in enumerate(rows):
+        for k, v in r.items():
+            if isinstance(v, float) and not isinstance(v, bool):
+                head[f"row {i} {k}"] = dict(
+                    value=v, tol=1e-6 * max(1.0, abs(v)), why="fixed keys"
+                )
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    _docs.write_table(
+        name, title, cols, [[fmt(r[c]) for c in cols] for r in rows],
+        quick=quick, headline=head,
+    )  # fmt: skip
+
+
 if __name__ == "__main__":
+    import sys
+
+    quick = "--quick" in sys.argv
+    out = "results/quick" if quick else "results"
     r = rilling()
     for row in r:
         print(row)
-    _write("results/cave_rilling.csv", r)
+    _write(f"{out}/cave_rilling.csv", r)
+    _table("cave_rilling", "Rilling of a one-cell tower against the angle-of-repose "
+           "closed form (30 x 24 cells); role: check against a closed form", r, quick)
     m = markers()
     for row in m:
         print(row)
-    _write("results/marker_metrics.csv", m)
+    _write(f"{out}/marker_metrics.csv", m)
+    _table("marker_metrics", "Marker recovery metrics of ensembles (24 replicates) "
+           "against a synthetic trial made at n = 4; role: predict", m, quick)
+    if quick:
+        _docs.finish_quick("cave_and_markers")
     if "--fit" in __import__("sys").argv:
         f = fit()
         print(f[0])

@@ -26,7 +26,12 @@ under the same limits:
 Choices that are ours, not the thesis's, are labelled in the output: the swell
 factor of Eq. 2.5 (1.12, "medium"), the UI from which draw counts as isolated
 (1.0), the movement-zone coverage that defines the height of interaction (95 %).
-Writes results/draw_strategies/ (CSV tables and a figure).
+Writes results/draw_strategies/ (CSV tables and a figure) and the table
+docs/planning.md includes (results/draw_strategies.json). ``--quick`` (CI): the same
+cut with 2 replicates into results/quick/; the headline means (dilution entry by
+the three definitions, recovery, UI) are checked against
+docs/generated/draw_strategies.json within 4 combined standard errors over
+replicates.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxcave import flow, planning
+from jaxcave import _docs, flow, planning
 from jaxcave.coupled import simulate_coupled_ensemble
 from jaxcave.scenarios import EL_SALVADOR, el_salvador_scenario, mine_coupling
 
@@ -170,7 +175,10 @@ def main():
     ap.add_argument("--band", type=float, default=5.0, help="HOD band, m")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--quick", action="store_true", help="CI: 2 replicates, checked")
     args = ap.parse_args()
+    if args.quick:
+        args.replicates = 2
     t0 = time.perf_counter()
     if args.full:
         args.scale = 1.0
@@ -198,7 +206,7 @@ def main():
     zones, spacing, iso_t = _isolated_zones(sc, keys[0], sc.flow_params, levels)
     wall = time.perf_counter() - t0
 
-    out = ROOT / "results" / "draw_strategies"
+    out = ROOT / "results" / ("quick" if args.quick else "") / "draw_strategies"
     out.mkdir(parents=True, exist_ok=True)
     labels = {
         "de_sim": ("dilution entry, simulated (%)", "predict"),
@@ -297,6 +305,37 @@ def main():
         f"ran {wall:.0f} s; wrote {out}/strategies.csv, plans.csv, draw_strategies.png"
     )
     _figure(out, results, plans, ctrls, labels)
+    _table(results, ctrls, labels, args, sc)
+    if args.quick:
+        _docs.finish_quick("draw_strategies")
+
+
+HEADLINE = ("de_sim", "de_table1", "de_laubscher", "recovery", "dilution", "ui",
+            "isolated", "h_iz", "risk_high")  # fmt: skip
+
+
+def _table(results, ctrls, labels, args, sc):
+    rows, head = [], {}
+    for k, (lab, kind) in labels.items():
+        cells = []
+        for name in ctrls:
+            m, lo, hi = _bands(results[name][k])
+            cells.append(f"{m:.3g} [{lo:.3g}, {hi:.3g}]")
+            x = np.asarray(results[name][k], float)
+            x = x[np.isfinite(x)]
+            if k in HEADLINE and x.size:
+                se = float(x.std(ddof=1) / np.sqrt(x.size)) if x.size > 1 else None
+                head[f"{k} {name}"] = dict(value=float(x.mean()), se=se)
+        rows.append([lab, kind, *cells])
+    P, D = sc.schedule.shape
+    _docs.write_table(
+        "draw_strategies",
+        f"Draw strategies on the El Salvador-like cut (RECONSTRUCTED layout, column "
+        f"and schedule), scale {args.scale:g}: {D} drawpoints, {P} periods, "
+        f"{args.replicates} replicates, mean [p10, p90]",
+        ["quantity", "kind", *ctrls],
+        rows, quick=args.quick, headline=head,
+    )  # fmt: skip
 
 
 def _figure(out, results, plans, ctrls, labels):

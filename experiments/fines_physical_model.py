@@ -10,7 +10,15 @@ fitted to Table 4 with ``jaxcave.calibration.least_squares``. The model's plan s
 drawbell cells and the mass drawn are RECONSTRUCTED (Figures 6-7 are not
 transcribed; see jaxcave/scenarios/_fines_physical_model.py). Writes
 results/fines_physical_model.csv (experiment, m, replicate, mass_drawn_t,
-fines_drawn_t; cumulative, one row per period) and results/fines_physical_model.png.
+fines_drawn_t; cumulative, one row per period) and results/fines_physical_model.png,
+and the tables docs/fragmentation_during_flow.md includes
+(results/fines_physical_model*.json). The flow runs the sequential order, given
+explicitly.
+
+``--quick`` (CI): the calibrated m of each set-up only (not the sweep), 2
+replicates, into results/quick/; the fines drawn are checked against the generated
+table within 4 combined standard errors of the replicate means, the m(Cu) fits
+(deterministic least squares) within 1e-3.
 """
 
 from __future__ import annotations
@@ -23,7 +31,7 @@ import time
 import jax
 import numpy as np
 
-from jaxcave import flow
+from jaxcave import _docs, flow
 from jaxcave.data import load_fines_migration_experiments
 from jaxcave.scenarios import (
     M_VS_CU_MODELS,
@@ -41,19 +49,24 @@ def main():
     jax.config.update("jax_enable_x64", True)  # the m(Cu) fits converge to 1e-8
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
+    ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     reps, periods = (5, 20) if args.full else (2, 12)
     t0 = time.time()
     recs = load_fines_migration_experiments()
     m_values = sorted(set(M_SWEEP) | {r.m_calibrated for r in recs})
+    se = {}
     rows, final = [], {}
     for rec in recs:
         bm, dps, active = fines_model(rec)
         sched = fines_schedule(bm, active, periods)
         for m in m_values:
+            if args.quick and m != rec.m_calibrated:
+                continue
             keys = jax.random.split(jax.random.key(1000 * rec.experiment), reps)
+            params = flow.FlowParams(3.4, m, order="sequential")
             _, h = flow.simulate_ensemble(
-                bm, dps, sched, flow.FlowParams(3.4, m), keys=keys, progress=False
+                bm, dps, sched, params, keys=keys, progress=False
             )
             mass = np.cumsum(np.asarray(h.tonnes).sum(-1), axis=1)  # (R, P)
             fines = np.cumsum(np.asarray(h.tonnes_by_material)[..., 1].sum(-1), 1)
@@ -61,8 +74,49 @@ def main():
                 for p in range(periods):
                     rows.append((rec.experiment, m, r, mass[r, p], fines[r, p]))
             final[rec.experiment, m] = (mass[:, -1].mean(), fines[:, -1].mean())
-    out = ROOT / "results"
-    out.mkdir(exist_ok=True)
+            se[rec.experiment, m] = fines[:, -1].std(ddof=1) / np.sqrt(reps)
+    out = ROOT / "results" / ("quick" if args.quick else "")
+    out.mkdir(parents=True, exist_ok=True)
+    trows, head = [], {}
+    for rec in recs:
+        m = rec.m_calibrated
+        mass_t, fines_t = final[rec.experiment, m]
+        trows.append([rec.experiment, rec.active_drawpoints, f"{rec.Cu_coarse:.1f}",
+                      f"{m:g}", f"{mass_t:.0f}", f"{fines_t:.0f}",
+                      f"{se[rec.experiment, m]:.0f}"])  # fmt: skip
+        head[f"fines t set-up {rec.experiment}"] = dict(
+            value=fines_t, se=se[rec.experiment, m]
+        )
+    _docs.write_table(
+        "fines_physical_model",
+        f"Fines drawn at the calibrated m of Paper 5 Table 4 (mine scale 1:50, "
+        f"geometry reconstructed, n = 3.4, sequential order, {reps} replicates); "
+        "role: predict",
+        ["set-up", "drawpoints", "Cu", "m (Table 4)", "mass drawn (t)",
+         "fines drawn (t)", "SE (t)"],
+        trows, quick=args.quick, headline=head,
+    )  # fmt: skip
+    frows, head = [], {}
+    for model in M_VS_CU_MODELS:
+        for ex, lab in ((None, "all 8"), ((3, 7, 8), "3,7,8")):
+            p, fit, rmse = fit_m_vs_cu(recs, model, ex)
+            ps = ", ".join(f"{k} = {v:.3f}" for k, v in p.items())
+            m31 = predict_m(p, model, 3.1)
+            frows.append([model, lab, ps, f"{rmse:.3f}", f"{m31:.2f}",
+                          "yes" if fit.converged else "no"])  # fmt: skip
+            tol = dict(tol=1e-3, why="least squares")
+            head[f"{model} {lab} RMS"] = dict(value=rmse, **tol)
+            head[f"{model} {lab} m(3.1)"] = dict(value=m31, **tol)
+    _docs.write_table(
+        "fines_m_vs_cu",
+        "m vs Cu fitted to Paper 5 Table 4 (least squares); thesis: m ~ 1/Cu, "
+        "m = 0.4 for El Salvador (Cu 3.1); role: fit",
+        ["model", "set-ups", "parameters", "RMS m", "m(Cu 3.1)", "converged"],
+        frows, quick=args.quick, headline=head,
+    )  # fmt: skip
+    if args.quick:
+        print(f"ran {time.time() - t0:.0f} s")
+        return _docs.finish_quick("fines_physical_model")
     with open(out / "fines_physical_model.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["experiment", "m", "replicate", "mass_drawn_t", "fines_drawn_t"])

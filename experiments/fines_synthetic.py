@@ -30,6 +30,13 @@ spacing) and the widths are printed beside the one-drawpoint width, the thesis's
 34 -> 46 m and the thesis's Eq. 2.4, D_I = D_ps + D_IMZ (literature review,
 section 2.2.1 "Interactive draw", after its ref. [85]) evaluated with our
 one-drawpoint width as D_IMZ. Writes results/fines_spacing_sweep.csv.
+
+The tables docs/fragmentation_during_flow.md includes are written as
+results/fines_synthetic*.json. ``--quick`` (CI): the reduced run (2 replicates, 1200
+cells) into results/quick/, checked against docs/generated/fines_synthetic*.json:
+fines drawn per test and the MZ widths within 4 combined standard errors of their
+replicate means (from the reduced reference run, the same keys: a pass is expected
+to be exact unless the model changed), the four decreasing trends exactly.
 """
 
 from __future__ import annotations
@@ -42,7 +49,7 @@ import time
 import jax
 import numpy as np
 
-from jaxcave import flow
+from jaxcave import _docs, flow
 from jaxcave.data import load_fines_synthetic_tests
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -254,6 +261,7 @@ def main():
         action="store_true",
         help="tests 1-2 only: MZ width vs drawpoint spacing 4-20 m",
     )
+    ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     if args.spacing_sweep:
         return spacing_sweep(args.full)
@@ -280,12 +288,14 @@ def main():
         summary[t["test"]] = dict(
             t,
             fines=float(fines[:, -1].mean()),
+            fines_se=float(fines[:, -1].std(ddof=1) / np.sqrt(reps)),
+            mz_se=np.std(widths, axis=0, ddof=1) / np.sqrt(reps),
             mass=float(mass[:, -1].mean()),
             mz=np.mean(widths, axis=0),
             walls=walls,
         )
-    out = ROOT / "results"
-    out.mkdir(exist_ok=True)
+    out = ROOT / "results" / ("quick" if args.quick else "")
+    out.mkdir(parents=True, exist_ok=True)
     with open(out / "fines_synthetic.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["test", "replicate", "mass_drawn", "fines_drawn"])
@@ -334,7 +344,60 @@ def main():
             f"{b['mz'][i] - a['mz'][i]:>13.0f}"
         )
     print(f"{'thesis (height not stated)':<26}{34:>8}{46:>8}{12:>13}")
+    _tables(summary, reps, cells, mode, args.quick)
     print(f"ran {time.time() - t0:.0f} s; wrote results/fines_synthetic.csv")
+    if args.quick:
+        _docs.finish_quick("fines_synthetic")
+
+
+def _tables(summary, reps, cells, mode, quick):
+    i60 = WIDTH_HEIGHTS_M.index(60)
+    rows, head = [], {}
+    for k, s in summary.items():
+        d = "-" if s["d50_fine"] is None else f"{s['d50_fine']:.2f}"
+        rows.append([k, s["dps"], f"{s['coarse_top']:.0f}", d, f"{s['m']:.0f}",
+                     f"{s['mass']:.0f}", f"{s['fines']:.0f}", f"{s['mz'][i60]:.0f}",
+                     f"{s['mz'][-1]:.0f}"])  # fmt: skip
+        head[f"fines t test {k}"] = dict(value=s["fines"], se=s["fines_se"])
+    f = {k: s["fines"] for k, s in summary.items()}
+    trends = []
+    for what, groups in (("R50 10, 5, 2, 1.25", ((1, (3, 5, 7, 9)), (2, (4, 6, 8, 10)))),
+                         ("coarse top 40, 60, 80, 100 m",
+                          ((1, (11, 13, 15, 17)), (2, (12, 14, 16, 18))))):  # fmt: skip
+        for dp, tests in groups:
+            vals = [f[t] for t in tests]
+            ok = _decreasing(vals)
+            trends.append([f"fines vs {what} ({dp} DP)", "decreasing",
+                           " > ".join(f"{v:.0f}" for v in vals), "yes" if ok else "NO"])
+            head[f"decreasing: {what} ({dp} DP)"] = dict(
+                value=float(ok), tol=0.0, why="exact"
+            )
+    _docs.write_table(
+        "fines_synthetic",
+        f"Paper 5 Table 1 synthetic tests, {mode.split(' (')[0]}: {reps} replicates, "
+        f"{cells} cells drawn (n = 4, sequential order); role: predict",
+        ["test", "DPs", "coarse top (m)", "d50 fine (m)", "m", "mass (t)",
+         "fines (t)", "MZ width at 60 m (m)", "MZ height (m)"],
+        rows, quick=quick, headline=head,
+        notes="Trends (thesis: fines decrease with R50 and with the coarse layer's "
+        "height): " + "; ".join(f"{t[0]}: {t[2]} ({t[3]})" for t in trends) + ".",
+    )  # fmt: skip
+    a, b = summary[1], summary[2]
+    labels = [f"height {hm} m" for hm in WIDTH_HEIGHTS_M] + ["widest level"]
+    wrows, head = [], {}
+    for i, lab in enumerate(labels):
+        wrows.append([lab, f"{a['mz'][i]:.0f}", f"{b['mz'][i]:.0f}",
+                      f"{b['mz'][i] - a['mz'][i]:+.0f}"])  # fmt: skip
+        for t, s in ((1, a), (2, b)):
+            head[f"MZ width {lab} test {t}"] = dict(value=s["mz"][i], se=s["mz_se"][i])
+    wrows.append(["thesis (height not stated)", "34", "46", "+12"])
+    _docs.write_table(
+        "fines_mz_width",
+        f"Movement-zone width along x (m, mean of {reps}) of tests 1 (1 DP) and 2 "
+        f"(2 DP, reconstructed 4 m apart) after {cells} cells; role: predict",
+        ["measured at", "1 DP", "2 DP", "2 DP - 1 DP"],
+        wrows, quick=quick, headline=head,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

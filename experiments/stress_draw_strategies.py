@@ -2,6 +2,8 @@
 
     python experiments/stress_draw_strategies.py          # 2 replicates (A, B)
     python experiments/stress_draw_strategies.py --full   # 10 replicates
+    python experiments/stress_draw_strategies.py --write-calibration  # ship R, E_min
+    python experiments/stress_draw_strategies.py --quick  # CI: checked, see below
 
 The flow is the calibrated one (``scenarios.CALIBRATED_FLOW``: n and the void
 threshold fitted to the isolated draw's IMZ by experiments/flow_calibration.py), so
@@ -16,7 +18,8 @@ static calibration).
    thesis's 0.29.
 2. PREDICTS, with those parameters and nothing refitted, the other three tests
    (panel caving, block caving with 60 m and 30 m unmoved zones; test 0 is rerun
-   on new keys) and writes
+   on keys other than the calibration's, ``key(1 + 100 test + r)`` against the
+   calibration's ``key(0)``) and writes
    ``results/stress_draw_strategies.csv`` (test, probe, mass_drawn [kg],
    sigma_ratio, replicate) and ``results/stress_draw_strategies_test<k>.png``
    (sigma_v / sigma_v0 vs mass drawn per load cell, like the thesis's Figures 21
@@ -26,7 +29,17 @@ static calibration).
    ``predict`` (tests 1-3), and the tributary-area estimate (Paper 3 Eq. 7) from
    our movement-zone stress and areas; writes the table to
    ``results/stress_draw_strategies_table.csv`` (test, zone, probes, ours_mean,
-   ours_std, observed, role).
+   ours_std, observed, role) and ``results/stress_draw_strategies*.json`` (the
+   tables docs/stress.md includes; ``python -m jaxcave._docs render``).
+
+``--write-calibration`` writes the fitted R and E_min knots, with the flow they were
+fitted on and the provenance, to jaxcave/scenarios/calibrated/stress.json
+(``scenarios.CALIBRATED_STRESS``). ``--quick`` (CI): the calibration as in the
+default run (one flow history, ``key(0)``: deterministic, so R and E_min are checked
+against the generated table within 0.002, the spread of a least-squares refit under
+float reordering), then every test with one replicate each (the predicted ratios are
+checked within 4 combined standard errors: the quick run's from the replicate
+spread of the reference run).
 """
 
 from __future__ import annotations
@@ -47,6 +60,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from jaxcave import (  # noqa: E402
+    _docs,
     coupled,
     flow,
     scenarios as sc,  # noqa: E402
@@ -56,8 +70,8 @@ from jaxcave.stress import tributary_stagnant_stress  # noqa: E402
 
 OUT = pathlib.Path("results")
 IMG = pathlib.Path(__file__).resolve().parents[1] / "docs" / "img"
-# sequential order: the calibration and the documented numbers were computed with it
-FLOW = flow.FlowParams(**{**sc.CALIBRATED_FLOW, "order": "sequential"})
+# the shipped flow calibration, its order (sequential) and threshold explicit
+FLOW = sc.calibrated_flow_params()
 BASE_LEVELS = 10  # movement-zone plan area: columns moving in the lowest 0.2 m
 
 
@@ -148,8 +162,13 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true", help="10 replicates")
     ap.add_argument("--kg-per-period", type=float, default=0.25)
+    ap.add_argument("--quick", action="store_true", help="CI: 1 replicate, checked")
+    ap.add_argument("--write-calibration", action="store_true")
     args = ap.parse_args()
-    n_rep = 10 if args.full else 2
+    n_rep = 10 if args.full else 1 if args.quick else 2
+    quick = args.quick
+    out = OUT / "quick" if quick else OUT
+    out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     OUT.mkdir(exist_ok=True)
 
@@ -172,7 +191,8 @@ def main():
     for test in range(4):
         results = []
         for r in range(n_rep):
-            key = jax.random.key(100 * test + r)
+            # not the calibration's key(0): test 0 is rerun on other flow histories
+            key = jax.random.key(1 + 100 * test + r)
             res, phase = run(test, fitted, key, args.kg_per_period, save_grids=True)
             ps = res.probes
             ratio = np.asarray(ps.ratio)
@@ -202,9 +222,10 @@ def main():
             f"Test {test}: {sc.STRATEGIES[test]} (CA, {n_rep} replicates; {role})"
         )
         fig.tight_layout()
-        fig.savefig(OUT / f"stress_draw_strategies_test{test}.png", dpi=120)
-        IMG.mkdir(parents=True, exist_ok=True)  # the figures of docs/stress.md
-        fig.savefig(IMG / f"stress_draw_strategies_test{test}.png", dpi=100)
+        fig.savefig(out / f"stress_draw_strategies_test{test}.png", dpi=120)
+        if not quick:
+            IMG.mkdir(parents=True, exist_ok=True)  # the figures of docs/stress.md
+            fig.savefig(IMG / f"stress_draw_strategies_test{test}.png", dpi=100)
         plt.close(fig)
         # table rows
         for label, probes, stat, ph, _obs, obs_text in sc.OBSERVED[test]:
@@ -233,37 +254,103 @@ def main():
                     "+".join(probes),
                     np.mean(vals),
                     np.std(vals),
+                    np.std(vals, ddof=1) if len(vals) > 1 else np.nan,
                     obs_text,
                     trib,
                 )
             )
 
-    with open(OUT / "stress_draw_strategies.csv", "w", newline="") as f:
+    with open(out / "stress_draw_strategies.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["test", "probe", "mass_drawn", "sigma_ratio", "replicate"])
         for test, n, m, v, r in rows:
             w.writerow([test, n, f"{m:.4f}", f"{v:.5f}", r])
 
     print()
-    with open(OUT / "stress_draw_strategies_table.csv", "w", newline="") as f:
+    with open(out / "stress_draw_strategies_table.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(
             ["test", "zone", "probes", "ours_mean", "ours_std", "observed", "role"]
         )
-        for test, role, label, probes, m, s, obs, _trib in table:
+        for test, role, label, probes, m, s, _sd, obs, _trib in table:
             w.writerow([test, label, probes, f"{m:.4f}", f"{s:.4f}", obs, role])
     print(f"sigma_v / sigma_v0, {n_rep} replicates (mean +- std), fitted R and E_min")
     print("(role: fit = test 0, the calibration data; predict = not used in any fit)")
     print("| test | role | zone | probes | ours | observed | tributary Eq. 7 (ours) |")
     print("|---|---|---|---|---|---|---|")
-    for test, role, label, probes, m, s, obs, trib in table:
+    for test, role, label, probes, m, s, _sd, obs, trib in table:
         tr = "" if np.isnan(trib) else f"{trib:.2f}"
         print(
             f"| {test} | {role} | {label} | {probes} | {m:.2f} +- {s:.2f} | {obs} "
             f"| {tr} |"
         )
-    print(f"\nwrote {OUT / 'stress_draw_strategies.csv'} and 4 figures")
+    _tables(fitted, fit, table, n_rep, quick, args.write_calibration)
+    print(f"\nwrote {out / 'stress_draw_strategies.csv'} and 4 figures")
     print(f"ran in {time.perf_counter() - t_start:.1f} s")
+    if quick:
+        _docs.finish_quick("stress_draw_strategies")
+
+
+def _tables(fitted, fit, table, n_rep, quick, write):
+    """The fitted constants and the ratio table, as generated docs tables; in quick
+    mode each predicted ratio is checked with the reference run's replicate SE."""
+    R = float(fitted.R)
+    knots = [float(k) for k in np.asarray(fitted.E_min.knots_x)]
+    vals = [float(v) for v in np.asarray(fitted.E_min.values)]
+    tol = dict(tol=0.002, why="refit float noise")
+    head = {"R": dict(value=R, **tol)}
+    head |= {f"E_min at {k:g} m": dict(value=v, **tol) for k, v in zip(knots, vals)}
+    _docs.write_table(
+        "stress_draw_calibration",
+        "R and E_min(h) fitted on the isolated draw (test 0, one flow history, "
+        f"key 0), flow n = {FLOW.n:.2f}, threshold {FLOW.threshold}, order "
+        f"{FLOW.order}; role: fit",
+        ["parameter", "fitted", "thesis"],
+        [["R", f"{R:.3f}", "0.29 (Paper 4 s4.2)"]]
+        + [[f"E_min at {k:g} m", f"{v:.3f}", ""] for k, v in zip(knots, vals)],
+        quick=quick,
+        headline=head,
+        notes=f"Fit: {fit.report()}.",
+    )  # fmt: skip
+    rows, head = [], {}
+    for test, role, label, probes, m, s, sd, obs, trib in table:
+        rows.append([test, role, label, probes, f"{m:.2f} +- {s:.2f}", obs,
+                     "" if np.isnan(trib) else f"{trib:.2f}"])  # fmt: skip
+        # the SE of a one-replicate quick value is the reference's replicate sd
+        head[f"test {test} {label} {probes}"] = dict(
+            value=m, se=None if np.isnan(sd) else sd
+        )
+    if quick:  # the reference's per-replicate sd, stated as the quick value's SE
+        import json
+
+        ref = json.loads((_docs.GENERATED / "stress_draw_strategies.json").read_text())
+        for k, h in head.items():
+            r = ref["headline"].get(k, {})
+            if r.get("sd") is not None:
+                h["se"] = r["sd"] / np.sqrt(n_rep)
+    else:
+        for h in head.values():
+            h["sd"] = h.pop("se")
+            h["se"] = None if h["sd"] is None else h["sd"] / np.sqrt(n_rep)
+    _docs.write_table(
+        "stress_draw_strategies",
+        f"sigma_v / sigma_v0 in moving and stagnant zones, {n_rep} replicates "
+        "(mean +- std), R and E_min fitted on test 0",
+        ["test", "role", "zone", "probes", "ours", "observed (Paper 3)",
+         "tributary Eq. 7 (ours)"],
+        rows,
+        quick=quick,
+        headline=head,
+    )  # fmt: skip
+    if write:
+        path = sc.write_calibration(
+            "stress",
+            dict(R=R, E_min_knots_m=knots, E_min_values=vals,
+                 flow=dict(sc.CALIBRATED_FLOW), loss=float(fit.loss)),
+            _docs.provenance("full", seed=0, flow_key=0, test=0,
+                             order=FLOW.order, threshold=int(FLOW.threshold)),
+        )  # fmt: skip
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

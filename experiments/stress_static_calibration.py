@@ -6,7 +6,12 @@ Levenberg-Marquardt on reparameterised Monte Carlo statistics (10 replicates,
 common random numbers), prints the fit beside the thesis's Table 5 and writes
 ``results/stress_static_calibration.csv`` and ``results/stress_static_calibration.png``.
 
-Run from the repository root: ``python experiments/stress_static_calibration.py``.
+Run from the repository root: ``python experiments/stress_static_calibration.py``;
+``--quick`` (CI) fits the set-ups of ``QUICK_TESTS`` only and checks each fitted E
+and simulated mean against the generated table (docs/generated/
+stress_static_calibration.json) within 0.05 percentage points of E and 0.5 % of the
+mean: the fits are deterministic (common random numbers, fixed keys), so only the
+float reordering of another machine moves them.
 """
 
 import os
@@ -24,7 +29,9 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from jaxcave import _docs  # noqa: E402
 from jaxcave.calibration import ConvergenceWarning  # noqa: E402
+from jaxcave.data import load_stress_static_models  # noqa: E402
 from jaxcave.stress import (  # noqa: E402
     calibrate_static_models,
     calibration_table,
@@ -52,12 +59,20 @@ def _figure(results, path):
     plt.close(fig)
 
 
-def main(out_dir: str = "results") -> list:
+#: the set-ups of the quick mode (the smallest grids; every boundary kind)
+QUICK_TESTS = (1, 2, 3)
+
+
+def main(out_dir: str = "results", quick: bool = False) -> list:
     """Run the calibration, print the table, write the CSV and the figure."""
     t0 = time.perf_counter()
+    models = load_stress_static_models()
+    if quick:
+        models = [m for m in models if m.test in QUICK_TESTS]
+        out_dir = str(pathlib.Path(out_dir) / "quick")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
-        results = calibrate_static_models()
+        results = calibrate_static_models(models)
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_calibration_csv(results, out / "stress_static_calibration.csv")
@@ -70,10 +85,40 @@ def main(out_dir: str = "results") -> list:
     n_warn = sum(issubclass(w.category, ConvergenceWarning) for w in caught)
     if n_warn:
         print(f"{n_warn} fit(s) stopped at max_steps (see 'conv' column)")
+    rows, head = [], {}
+    for r in results:
+        row = r.row()
+        rows.append([row["test"], r.model.model, f"{row['sigma_exp_mean_kPa']:.2f}",
+                     f"{row['sigma_sim_mean_kPa']:.2f}", f"{row['sigma_exp_std_kPa']:.2f}",
+                     f"{row['sigma_sim_std_kPa']:.2f}", f"{row['E_fit_percent']:.2f}",
+                     f"{row['E_thesis_percent']:.2f}", f"{row['s_mean_fit']:.2f}",
+                     f"{row['s_std_fit']:.3f}", "yes" if r.converged else "no"])  # fmt: skip
+        t = row["test"]
+        head[f"E fit % test {t}"] = dict(
+            value=row["E_fit_percent"], tol=0.05, why="deterministic fit"
+        )
+        head[f"sim mean kPa test {t}"] = dict(
+            value=row["sigma_sim_mean_kPa"],
+            tol=0.005 * row["sigma_exp_mean_kPa"], why="0.5 %",
+        )  # fmt: skip
+    _docs.write_table(
+        "stress_static_calibration",
+        "CA stress model fitted to the static set-ups of Paper 4 Table 5 (E, mu_s, "
+        "sigma_s; 10 replicates, common random numbers; walls renormalised); role: fit",
+        ["test", "set-up", "measured mean (kPa)", "ours mean", "measured std",
+         "ours std", "E fit (%)", "E thesis (%)", "s mean", "s std", "converged"],
+        rows,
+        quick=quick,
+        headline=head,
+        notes=f"Largest relative error of the mean: {100 * worst:.2f} %.",
+    )  # fmt: skip
     print(f"wrote {out / 'stress_static_calibration.csv'}")
     print(f"ran in {time.perf_counter() - t0:.1f} s on {os.cpu_count()} cores")
+    if quick:
+        _docs.finish_quick("stress_static_calibration")
     return results
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    a = [x for x in sys.argv[1:] if x != "--quick"]
+    main(*a, quick="--quick" in sys.argv[1:])

@@ -3,6 +3,11 @@
 # _stress_physical_model: induced stress during draw, Papers 3-4 (Engineer S);
 # _fines_physical_model, _el_salvador: Paper 5 fines model and the El Salvador-like
 # mine scenario (Engineer F).
+from ._calibrated import (
+    calibration_path as calibration_path,
+    load_calibration as load_calibration,
+    write_calibration as write_calibration,
+)
 from ._el_salvador import (
     EL_SALVADOR as EL_SALVADOR,
     MineScenario as MineScenario,
@@ -20,10 +25,13 @@ from ._fines_physical_model import (
 )
 from ._flow_calibration import (
     CALIBRATED_FLOW as CALIBRATED_FLOW,
+    CALIBRATED_FLOW_RECORD as CALIBRATED_FLOW_RECORD,
+    CALIBRATED_STRESS_RECORD as CALIBRATED_STRESS_RECORD,
     CALIBRATED_STRESS as CALIBRATED_STRESS,
     FIT_KG as FIT_KG,
     IMZ_OBSERVED as IMZ_OBSERVED,
     PREDICT_KG as PREDICT_KG,
+    calibrated_flow_params as calibrated_flow_params,
     fit_isolated_draw as fit_isolated_draw,
     isolated_draw_readings as isolated_draw_readings,
     kinematic_width as kinematic_width,

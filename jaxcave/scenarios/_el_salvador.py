@@ -55,6 +55,10 @@ EL_SALVADOR = dict(
     n=3.4,
     m=0.4,
     years=5.0,
+    # chosen (see MineScenario.flow_params): one-cell drawpoints need threshold 1;
+    # the sequential order is the one every calibration of n was made in
+    threshold=1,
+    order="sequential",
     # reconstructed (see the module docstring)
     layout=(9, 12),
     spacing_cells=(8, 10),
@@ -80,7 +84,9 @@ class MineScenario:
         drawpoints: the drawpoints.
         schedule: tonnes (periods, drawpoints).
         period_days: length of each period, days.
-        flow_params: n = 3.4, m = 0.4 (Paper 5 §5).
+        flow_params: n = 3.4, m = 0.4 (Paper 5 §5), threshold 1 (one-cell
+            drawpoints), order "sequential" (the order the flow calibrations were
+            made in), all given explicitly.
         column_tonnes: ore tonnes of each drawpoint's column (spacing area x ore
             height), the denominator of the dilution entry, t.
         ore_top_k: first shale level.
@@ -185,12 +191,20 @@ def el_salvador_scenario(
         s0 = min(start[r], P - 1)
         sched[s0:, d] = frac * col_t / (P - s0)
     days = E["years"] * 365.25 / P
-    params = FlowParams(E["n"], E["m"] if m is None else m)
+    # n and m are Paper 5's for this mine, not our lab calibration (flow.scale_n of
+    # the lab n gives 3.57 here, a check); threshold 1 because each reconstructed
+    # drawpoint is one cell (a larger threshold could not start flow there); the
+    # sequential order, given explicitly, is the order of every calibration of n
+    params = FlowParams(
+        E["n"], E["m"] if m is None else m, E["threshold"], order=E["order"]
+    )
     given = (
         "given (Paper 5 s5): 145 x 205 x 400 cells of 2 m, 107 drawpoints, ore d50 "
         "0.7 m, d10 0.35 m, Cu 3.1, shale d50 0.1 m, n 3.4, m 0.4, 2003-2007"
     )
     recon = (
+        "chosen: threshold 1 (one-cell drawpoints), sequential order (that of the "
+        "flow calibrations); "
         "reconstructed: 9 x 12 layout at 16 x 20 m (one corner out), ore column "
         f"{E['ore_height_m']:.0f} m (x scale), shale above, 2.7 t/m3, UCS 100/50 "
         "MPa, row-by-row opening, draw 1.5 x column over 5 years"

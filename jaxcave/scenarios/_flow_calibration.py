@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import flow
+from ._calibrated import load_calibration
 from ._stress_physical_model import (
     PHYSICAL_MODEL,
     physical_model_block_model,
@@ -43,6 +44,9 @@ __all__ = [
     "PREDICT_KG",
     "CALIBRATED_FLOW",
     "CALIBRATED_STRESS",
+    "CALIBRATED_FLOW_RECORD",
+    "CALIBRATED_STRESS_RECORD",
+    "calibrated_flow_params",
     "kinematic_width",
     "isolated_draw_readings",
     "fit_isolated_draw",
@@ -53,20 +57,33 @@ IMZ_OBSERVED = {0.7: 0.078, 14.6: 0.16}
 #: readings used for the fit (kg drawn) and readings predicted without refitting.
 FIT_KG = (0.35, 0.7, 1.4)
 PREDICT_KG = (2.8, 5.0, 8.0, 11.0, 14.6)
-#: the flow parameters of ``experiments/flow_calibration.py`` (default run, fixed
-#: keys; 2-core CPU dev machine, 2026-12-15). The experiment warns when its fit
-#: moves away from these by more than its standard error. The fit was made with the
-#: sequential processing order (the native kernel's only order then), so that
-#: order is part of the calibration: ``FlowParams(**CALIBRATED_FLOW)``.
-CALIBRATED_FLOW = dict(n=6.03, m=0.0, threshold=2, order="sequential")
-#: R and E_min(h) (knots 0, 0.5, 1.25, 2.5 m) fitted on test 0 with the calibrated
-#: flow by ``experiments/stress_draw_strategies.py`` (default run, 2-core CPU dev
-#: machine, 2026-12-15), the walls renormalised.
-CALIBRATED_STRESS = dict(
-    R=0.354,
-    E_min_knots_m=(0.0, 0.5, 1.25, 2.5),
-    E_min_values=(0.817, 0.813, 0.853, 0.939),
-)
+#: the flow parameters fitted by ``experiments/flow_calibration.py
+#: --write-calibration`` (shipped in ``calibrated/flow.json`` with their provenance:
+#: command, commit, date, seed, replicates). The fit is made in the sequential
+#: processing order, so order and threshold are part of the calibration:
+#: ``FlowParams(**CALIBRATED_FLOW)`` or :func:`calibrated_flow_params`.
+CALIBRATED_FLOW_RECORD = load_calibration("flow")
+CALIBRATED_FLOW = {
+    k: CALIBRATED_FLOW_RECORD["values"][k] for k in ("n", "m", "threshold", "order")
+}
+#: R and E_min(h) fitted on test 0 with the calibrated flow by
+#: ``experiments/stress_draw_strategies.py --write-calibration`` (walls
+#: renormalised; ``calibrated/stress.json``, with the flow it was made on).
+CALIBRATED_STRESS_RECORD = load_calibration("stress")
+CALIBRATED_STRESS = {
+    k: CALIBRATED_STRESS_RECORD["values"][k]
+    for k in ("R", "E_min_knots_m", "E_min_values")
+}
+
+
+def calibrated_flow_params(**overrides) -> flow.FlowParams:
+    """``FlowParams`` of the shipped flow calibration, its order and threshold
+    given explicitly (they are part of the fit); ``overrides`` replace fields."""
+    kw = {**CALIBRATED_FLOW, **overrides}
+    return flow.FlowParams(
+        kw.pop("n"), kw.pop("m"), kw.pop("threshold"), order=kw.pop("order"), **kw
+    )
+
 
 _KIN = 3.42  # w / d50 = 3.42 sqrt(h / d50), Paper 3 Figure 7
 _SCALE = 0.01  # residuals in cm
