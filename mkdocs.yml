@@ -3,6 +3,9 @@ site_description: Differentiable gravity flow, stress and fragmentation models f
 docs_dir: docs
 site_dir: site
 strict: true
+# included into the pages (pymdownx.snippets), not pages of their own
+exclude_docs: |
+  generated/
 
 theme:
   name: material
@@ -22,6 +25,10 @@ markdown_extensions:
   - pymdownx.superfences
   - pymdownx.arithmatex:
       generic: true
+  # the generated result tables (docs/generated/, `python -m jaxcave._docs`)
+  - pymdownx.snippets:
+      base_path: [.]
+      check_paths: true
 
 validation:
   omitted_files: warn

@@ -142,7 +142,8 @@ def main(quick=False):
             cells = ", ".join(f"{d[i, 0]:.0f}/{d[i, 1]:.0f}" for i in pick)
             trows.append([label, f"{H:.0f}", f"{sigma:.1f}", f"{sj:.2f}",
                           "-" if rh is None else f"{rh:.0f}", f"{tau:.0f}"]
-                         + [f"{d[i, 0]:.0f} / {d[i, 1]:.0f}" for i in pick])  # fmt: skip
+                         + [f"{d[i, 0]:.0f} / {d[i, 1]:.0f}"
+                            for i in pick])  # fmt: skip
             for i, f in zip(pick, THESIS_FACTORS, strict=True):
                 for j, q in enumerate(("d50", "d80")):
                     head[f"{label} {q} f={f:g}"] = dict(

@@ -165,11 +165,13 @@ def main():
         f_rows.append([rock, truth.replace("_", "-"), r["n"], f"{r['mse0']:.4f}",
                        f"{r['mse1']:.6f}", f"{r['f']:.3g}", f"{r['fcrit']:.2f}",
                        "yes" if r["f"] > r["fcrit"] else "no",
-                       f"{t.mse_normalized} / {t.mse_non_normalized} / {t.f_value}"])  # fmt: skip
+                       f"{t.mse_normalized} / {t.mse_non_normalized} / "
+                       f"{t.f_value}"])  # fmt: skip
         head[f"MSE0 {rock} {truth}"] = rel(r["mse0"], 0.02, "2 % (fit)")
         head[f"F {rock} {truth}"] = rel(r["f"], 0.05, "5 % (fit)")
     _docs.write_table(
-        "bccm_ftest", f"Normalized vs non-normalized BCCM, F test on synthetic data "
+        "bccm_ftest" + ("_table4_noise" if noise == "table4" else ""),
+        f"Normalized vs non-normalized BCCM, F test on synthetic data "
         f"(noise {'Table 4 sd' if noise == 'table4' else 'sd 0.5 %'}); role: fit",
         ["rock", "truth", "N", "MSE normalized (%^2)", "MSE non-normalized", "F",
          "F crit", "reject", "thesis MSE0 / MSE1 / F (Table 4)"],

@@ -6,8 +6,9 @@ results/cave_rilling.csv and results/marker_metrics.csv; with ``--fit`` (needs
 ``jaxcave.flow.expected_grad``) also fits n to the trial (results/marker_fit.csv).
 Run: python experiments/cave_and_markers.py [--fit] [--quick]
 
-Both tables are also written as results/cave_rilling.json and results/marker_metrics.json
-(the tables docs/cave.md includes). ``--quick`` (CI) runs the same (seconds: the rill
+Both tables are also written as results/cave_rilling.json and
+results/marker_metrics.json (the tables docs/cave.md includes). ``--quick`` (CI)
+runs the same (seconds: the rill
 is deterministic and the ensembles use fixed keys) into results/quick/ and checks
 every value against docs/generated/*.json to 1e-6 (relative): a change is a change of
 the model, not noise.
@@ -65,7 +66,12 @@ def markers():
     cells = [(i, j, k) for i in range(nx) for j in (1, 2, 3) for k in (2, 5, 8)]
     cid = jnp.asarray([(i * ny + j) * nz + k for i, j, k in cells])
     truth, _ = flow.simulate(
-        bm, dps, sched, flow.FlowParams(4.0, order="sequential"), key=jax.random.key(100), progress=False
+        bm,
+        dps,
+        sched,
+        flow.FlowParams(4.0, order="sequential"),
+        key=jax.random.key(100),
+        progress=False,
     )
     obs = M.synthetic_recoveries(truth, cid)
     keys = jax.random.split(jax.random.key(7), 24)
@@ -77,7 +83,11 @@ def markers():
     rows = []
     for n in (1.5, 4.0, 12.0):
         sts, _ = flow.simulate_ensemble(
-            bm, dps, sched, flow.FlowParams(n, order="sequential"), keys=keys,
+            bm,
+            dps,
+            sched,
+            flow.FlowParams(n, order="sequential"),
+            keys=keys,
             progress=False,
         )
         m = M.recovery_metrics(vm(sts), obs)
@@ -98,7 +108,12 @@ def fit():
     cells = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(1, nz)]
     cid = np.array([(i * ny + j) * nz + k for i, j, k in cells])
     truth, _ = flow.simulate(
-        bm, dps, sched, flow.FlowParams(4.0, order="sequential"), key=jax.random.key(100), progress=False
+        bm,
+        dps,
+        sched,
+        flow.FlowParams(4.0, order="sequential"),
+        key=jax.random.key(100),
+        progress=False,
     )
     obs = M.synthetic_recoveries(truth, cid)
     keys = jax.random.split(jax.random.key(7), 64)
@@ -142,14 +157,24 @@ if __name__ == "__main__":
     for row in r:
         print(row)
     _write(f"{out}/cave_rilling.csv", r)
-    _table("cave_rilling", "Rilling of a one-cell tower against the angle-of-repose "
-           "closed form (30 x 24 cells); role: check against a closed form", r, quick)
+    _table(
+        "cave_rilling",
+        "Rilling of a one-cell tower against the angle-of-repose "
+        "closed form (30 x 24 cells); role: check against a closed form",
+        r,
+        quick,
+    )
     m = markers()
     for row in m:
         print(row)
     _write(f"{out}/marker_metrics.csv", m)
-    _table("marker_metrics", "Marker recovery metrics of ensembles (24 replicates) "
-           "against a synthetic trial made at n = 4; role: predict", m, quick)
+    _table(
+        "marker_metrics",
+        "Marker recovery metrics of ensembles (24 replicates) "
+        "against a synthetic trial made at n = 4; role: predict",
+        m,
+        quick,
+    )
     if quick:
         _docs.finish_quick("cave_and_markers")
     if "--fit" in __import__("sys").argv:

@@ -304,6 +304,30 @@ def main():
     print(
         f"ran {wall:.0f} s; wrote {out}/strategies.csv, plans.csv, draw_strategies.png"
     )
+    rel_rows = [
+        [f"Eq. 2.1 Kvapil opening, d50 {d50} m", f"{opening:.2f} m",
+         f"the drawpoint is one {sc.block_model.cell_size:g} m cell; no arching in "
+         "the CA (a design check)"],
+        [f"Eq. 2.3 phi for Cu {EL_SALVADOR['Cu_ore']}", f"{phi:.1f} deg",
+         "(input of Eq. 2.2)"],
+        [f"Eq. 2.2 ellipsoid diameter, d80 {d80_feed:.2f} m (BCCM)", f"{D_eq22:.1f} m",
+         "movement zone " + ", ".join(f"{w:.0f} m wide at {h:.0f} m"
+                                      for w, h in zip(w1, levels, strict=True))],
+        [f"Eq. 2.4 D_I = {spacing:.0f} m + D_IMZ ({w1[mid]:.0f} m simulated at "
+         f"{levels[mid]:.0f} m)",
+         f"{float(planning.interaction_diameter(spacing, w1[mid])):.0f} m",
+         f"two drawpoints {spacing:.0f} m apart, {iso_t:.0f} t each: {w2[mid]:.0f} m "
+         f"at {levels[mid]:.0f} m"],
+    ]  # fmt: skip
+    _docs.write_table(
+        "draw_strategies_relations",
+        "Thesis chapter 2 relations beside the simulator on the same layout (flow "
+        "only, replicate 0)",
+        ["relation", "value", "simulator on the same layout"],
+        rel_rows, quick=args.quick,
+        headline={"Eq. 2.2 D": dict(value=D_eq22, tol=0.05 * D_eq22,
+                                    why="5 %: d80 is a 2-replicate mean")},
+    )  # fmt: skip
     _figure(out, results, plans, ctrls, labels)
     _table(results, ctrls, labels, args, sc)
     if args.quick:

@@ -361,14 +361,21 @@ def _tables(summary, reps, cells, mode, quick):
         head[f"fines t test {k}"] = dict(value=s["fines"], se=s["fines_se"])
     f = {k: s["fines"] for k, s in summary.items()}
     trends = []
-    for what, groups in (("R50 10, 5, 2, 1.25", ((1, (3, 5, 7, 9)), (2, (4, 6, 8, 10)))),
+    for what, groups in (("R50 10, 5, 2, 1.25",
+                          ((1, (3, 5, 7, 9)), (2, (4, 6, 8, 10)))),
                          ("coarse top 40, 60, 80, 100 m",
                           ((1, (11, 13, 15, 17)), (2, (12, 14, 16, 18))))):  # fmt: skip
         for dp, tests in groups:
             vals = [f[t] for t in tests]
             ok = _decreasing(vals)
-            trends.append([f"fines vs {what} ({dp} DP)", "decreasing",
-                           " > ".join(f"{v:.0f}" for v in vals), "yes" if ok else "NO"])
+            trends.append(
+                [
+                    f"fines vs {what} ({dp} DP)",
+                    "decreasing",
+                    " > ".join(f"{v:.0f}" for v in vals),
+                    "yes" if ok else "NO",
+                ]
+            )
             head[f"decreasing: {what} ({dp} DP)"] = dict(
                 value=float(ok), tol=0.0, why="exact"
             )

@@ -49,13 +49,13 @@ from jaxcave import _docs, flow  # noqa: E402
 from jaxcave.scenarios import (  # noqa: E402
     CALIBRATED_FLOW,
     CALIBRATED_FLOW_RECORD,
-    write_calibration,
     FIT_KG,
     IMZ_OBSERVED,
     PREDICT_KG,
     fit_isolated_draw,
     isolated_draw_readings,
     kinematic_width,
+    write_calibration,
 )
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -131,7 +131,9 @@ def main():
             "threshold": dict(value=T_best, tol=0.0, why="exact"),
         },
         notes=f"Chosen: threshold {T_best}, n = {n_fit:.2f} +- {n_se:.2f} (standard "
-        "error of the fit).",
+        "error of the fit). Scaled by flow.scale_n to El Salvador's 2 m cells and "
+        f"ore d50 0.7 m: n = {float(flow.scale_n(n_fit, 0.02, 0.004, 2.0, 0.7)):.2f} "
+        "(Paper 5 calibrated 3.4 there).",
     )
 
     # prediction: the same keys, the whole draw, nothing refitted
@@ -173,8 +175,17 @@ def main():
         v = rd.radius[:, k] if q == "IMZ radius" else rd.width[:, k]
         key = ("radius" if q == "IMZ radius" else "width") + f" at {m:g} kg"
         headline[key] = dict(value=100 * pred, se=100 * v.std(ddof=1) / np.sqrt(R))
-        trows.append([q, f"{m:g}", f"{h:.2f}", f"{100 * obs:.1f} cm",
-                      f"{100 * pred:.1f} cm", f"{100 * (pred - obs):+.1f} cm", role])
+        trows.append(
+            [
+                q,
+                f"{m:g}",
+                f"{h:.2f}",
+                f"{100 * obs:.1f} cm",
+                f"{100 * pred:.1f} cm",
+                f"{100 * (pred - obs):+.1f} cm",
+                role,
+            ]
+        )
     _docs.write_table(
         "flow_calibration",
         f"Isolated draw, threshold {T_best}, n = {n_fit:.2f} (m = 0, sequential "

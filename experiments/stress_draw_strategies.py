@@ -62,7 +62,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 from jaxcave import (  # noqa: E402
     _docs,
     coupled,
-    flow,
     scenarios as sc,  # noqa: E402
 )
 from jaxcave.scenarios._stress_physical_model import ISOLATED_TARGETS  # noqa: E402
@@ -299,7 +298,8 @@ def _tables(fitted, fit, table, n_rep, quick, write):
     vals = [float(v) for v in np.asarray(fitted.E_min.values)]
     tol = dict(tol=0.002, why="refit float noise")
     head = {"R": dict(value=R, **tol)}
-    head |= {f"E_min at {k:g} m": dict(value=v, **tol) for k, v in zip(knots, vals)}
+    kv = list(zip(knots, vals, strict=True))
+    head |= {f"E_min at {k:g} m": dict(value=v, **tol) for k, v in kv}
     _docs.write_table(
         "stress_draw_calibration",
         "R and E_min(h) fitted on the isolated draw (test 0, one flow history, "
@@ -307,7 +307,7 @@ def _tables(fitted, fit, table, n_rep, quick, write):
         f"{FLOW.order}; role: fit",
         ["parameter", "fitted", "thesis"],
         [["R", f"{R:.3f}", "0.29 (Paper 4 s4.2)"]]
-        + [[f"E_min at {k:g} m", f"{v:.3f}", ""] for k, v in zip(knots, vals)],
+        + [[f"E_min at {k:g} m", f"{v:.3f}", ""] for k, v in kv],
         quick=quick,
         headline=head,
         notes=f"Fit: {fit.report()}.",

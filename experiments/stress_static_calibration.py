@@ -88,11 +88,15 @@ def main(out_dir: str = "results", quick: bool = False) -> list:
     rows, head = [], {}
     for r in results:
         row = r.row()
-        rows.append([row["test"], r.model.model, f"{row['sigma_exp_mean_kPa']:.2f}",
-                     f"{row['sigma_sim_mean_kPa']:.2f}", f"{row['sigma_exp_std_kPa']:.2f}",
-                     f"{row['sigma_sim_std_kPa']:.2f}", f"{row['E_fit_percent']:.2f}",
-                     f"{row['E_thesis_percent']:.2f}", f"{row['s_mean_fit']:.2f}",
-                     f"{row['s_std_fit']:.3f}", "yes" if r.converged else "no"])  # fmt: skip
+        cells = [("sigma_exp_mean_kPa", 2), ("sigma_sim_mean_kPa", 2),
+                 ("sigma_exp_std_kPa", 2), ("sigma_sim_std_kPa", 2),
+                 ("E_fit_percent", 2), ("E_thesis_percent", 2), ("s_mean_fit", 2),
+                 ("s_std_fit", 3)]  # fmt: skip
+        rows.append(
+            [row["test"], r.model.model]
+            + [f"{row[c]:.{d}f}" for c, d in cells]
+            + ["yes" if r.converged else "no"]
+        )
         t = row["test"]
         head[f"E fit % test {t}"] = dict(
             value=row["E_fit_percent"], tol=0.05, why="deterministic fit"

@@ -23,7 +23,8 @@ Three steps, so that no number in the docs is typed by hand:
    tolerance the experiment states) and :func:`finish_quick` exits 1 on a mismatch.
    ``python -m jaxcave._docs check`` (CI) verifies that every generated page is the
    rendering of its data (no hand edits), that every include resolves, that every
-   number in a README/docs paragraph that links a generated table is in that table,
+   number in a README/docs paragraph that links a generated table (a markdown link,
+   an include, or ``<!-- from: generated/NAME.md -->`` in a docs page) is in it,
    and that every table of numbers in the docs pages is either generated or marked
    ``<!-- not-generated: why -->`` (thesis values, inputs, parameters).
 """
@@ -111,7 +112,7 @@ def command() -> str:
 
 def provenance(mode: str, **extra) -> dict:
     """Command, machine, UTC date, commit and mode (``full`` or ``quick``)."""
-    now = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     return dict(
         command=command(), machine=machine(), date=now, commit=commit(), mode=mode,
         **extra,
@@ -180,7 +181,7 @@ def _fmt(v) -> str:
 def _compare(data):
     ref_path = GENERATED / f"{data['name']}.json"
     if not ref_path.exists():
-        _fail(data["name"], "-", f"no reference {ref_path.relative_to(ROOT)}")
+        _fail(data["name"], "-", f"no reference docs/generated/{ref_path.name}")
         return
     ref = json.loads(ref_path.read_text())
     for key, h in data["headline"].items():
@@ -215,7 +216,7 @@ def _fail(name, key, why):
 def finish_quick(experiment: str) -> None:
     """Print the quick-mode checks of this process and exit 1 if any failed."""
     print(f"\nquick-mode checks of {experiment} (reference: docs/generated/*.json)")
-    print(f"| table | value | quick | reference | tolerance | | ok |")
+    print("| table | value | quick | reference | tolerance | | ok |")
     print("|---|---|---|---|---|---|---|")
     for name, key, v, r, tol, how, ok in _checks:
         print(f"| {name} | {key} | {v:.6g} | {r:.6g} | {tol:.3g} | {how} | "
@@ -280,10 +281,11 @@ def bench_table(path, name, *, columns=None, title=None, command_line=None) -> d
     cols = columns or list(dict.fromkeys(k for r in rows for k in r))
     info = b.get("info", {})
     prov = dict(
-        command=command_line or f"python benchmarks/... --json {pathlib.Path(path).name}",
+        command=command_line
+        or f"python benchmarks/... --json {pathlib.Path(path).name}",
         machine="; ".join(f"{k} {v}" for k, v in info.items()) or machine(),
         date=_dt.datetime.fromtimestamp(
-            pathlib.Path(path).stat().st_mtime, _dt.timezone.utc
+            pathlib.Path(path).stat().st_mtime, _dt.UTC
         ).strftime("%Y-%m-%d %H:%M UTC"),
         commit=commit(),
         mode="full",
@@ -306,6 +308,8 @@ _REF = re.compile(
 )
 _INCLUDE = re.compile(r'--8<--\s+"([^"]+)"')
 _LINK = re.compile(r"\]\(([^)#]*generated/[\w.-]+\.md)(?:#[^)]*)?\)")
+# a docs page (whose site excludes docs/generated) cites a table in a comment
+_FROM = re.compile(r"<!--\s*from:?\s*(\S*generated/[\w.-]+\.md)\s*-->")
 
 
 def _numbers(text):
@@ -347,10 +351,10 @@ def check(root=ROOT) -> list[str]:
     for md in sorted(gen.glob("*.md")):
         js = md.with_suffix(".json")
         if not js.exists():
-            problems.append(f"{md.relative_to(root)}: no {js.name} beside it")
+            problems.append(f"docs/generated/{md.name}: no {js.name} beside it")
         elif render_markdown(json.loads(js.read_text())) != md.read_text():
             problems.append(
-                f"{md.relative_to(root)}: differs from the rendering of {js.name} "
+                f"docs/generated/{md.name}: differs from the rendering of {js.name} "
                 "(edited by hand? rerun `python -m jaxcave._docs render`)"
             )
     for page in CHECKED_PAGES:
@@ -363,6 +367,10 @@ def check(root=ROOT) -> list[str]:
                 problems.append(f"{page}: include {inc} does not exist")
         for para in _paragraphs(text):
             targets = [(path.parent / t).resolve() for t in _LINK.findall(para)]
+            targets += [
+                (root / t if t.startswith("docs/") else path.parent / t).resolve()
+                for t in _FROM.findall(para)
+            ]
             targets += [(root / t).resolve() for t in _INCLUDE.findall(para)]
             if not targets or para.lstrip().startswith("|"):
                 continue
