@@ -316,6 +316,7 @@ def _numbers(text):
     text = re.sub(r"`[^`]*`", " ", text)  # code: commands, names
     text = re.sub(r"\]\([^)]*\)", "]", text)  # link targets
     text = re.sub(r"<!--.*?-->", " ", text, flags=re.S)
+    text = _INCLUDE.sub(" ", text)
     out = []
     for m in _NUM.finditer(text):
         if _REF.search(text[max(0, m.start() - 30) : m.start()]):
@@ -376,10 +377,10 @@ def check(root=ROOT) -> list[str]:
                 continue
             vals = []
             for t in targets:
-                if not t.exists():
-                    problems.append(f"{page}: link to missing {t.name}")
-                else:
+                if t.exists():
                     vals += _value_set(t.read_text())
+                elif not _INCLUDE.search(para):  # a missing include: reported above
+                    problems.append(f"{page}: link to missing {t.name}")
             for tok in _numbers(para):
                 if not _quoted_in(tok, vals):
                     first = " ".join(para.split())[:70]

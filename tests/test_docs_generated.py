@@ -80,3 +80,9 @@ def test_bench_json_renders(layout, tmp_path):
     data = _docs.bench_table(b, "flow_bench", command_line="python benchmarks/flow.py")
     md = _docs.render_markdown(data)
     assert "| native | 1.361 |" in md and "cpu x" in md
+
+
+def test_this_repository_passes_the_docs_check():
+    """The README and docs pages quote only numbers of their generated tables, and
+    every generated page is the rendering of its data (what CI's check runs)."""
+    assert _docs.check() == []
