@@ -252,7 +252,8 @@ def render_markdown(data: dict) -> str:
         lines += [data["notes"], ""]
     lines.append(
         f"*`{p['command']}`; {p['machine']}; {p['date']}; commit {p['commit']}; "
-        f"{p.get('mode', 'full')} mode.*"
+        + ("quick mode" if p.get("mode") == "quick" else "reference run, not --quick")
+        + ".*"
     )
     return "\n".join(lines) + "\n"
 
