@@ -105,7 +105,13 @@ def scenario(shape, n_dp):
 PARAMS = dict(n=4.0, m=0.0)
 
 
-def run_c(lib, st0, cells_per_dp, seed=12345):
+# how many levels above the void the C loop prefetches its candidate rows: measured
+# 2, 3, 4 (and 0) on the mine grid, alternated in one process (`--ahead`,
+# docs/performance.md); the best is the baseline
+C_AHEAD = int(os.environ.get("FLOW_BASELINE_AHEAD", "3"))
+
+
+def run_c(lib, st0, cells_per_dp, seed=12345, ahead=None):
     g = st0.geometry
     grid = np.array(st0.grid, np.int32)
     d50 = (np.array(st0.parcel_d50, np.float64) ** (-PARAMS["m"])).astype(np.float32)
@@ -124,6 +130,7 @@ def run_c(lib, st0, cells_per_dp, seed=12345):
         ctypes.c_double(PARAMS["m"]),
         ctypes.c_uint64(seed),
         ctypes.byref(drawn),
+        ctypes.c_int(C_AHEAD if ahead is None else ahead),
     )
     return dict(
         run_s=time.perf_counter() - t0,
@@ -169,7 +176,7 @@ def _compiled_period(st, tonnes, p, key, backend, batched):
     return comp, keep, time.perf_counter() - t0
 
 
-def run_one(bm, dps, cells_per_dp, backend, periods=1, order="sequential", score=True):
+def run_one(bm, dps, cells_per_dp, backend, *, order, score, periods=1):
     """One replicate, ``periods`` periods of the same tonnes, as simulate() runs a
     fresh state (its buffers donated to each period), in processing order ``order``
     (``"sequential"`` is the C loop's); ``score``: ``FlowParams.score`` (the C loop
@@ -200,10 +207,10 @@ def run_one(bm, dps, cells_per_dp, backend, periods=1, order="sequential", score
     )
 
 
-def run_ensemble(bm, dps, cells_per_dp, R, backend, order="sequential"):
+def run_ensemble(bm, dps, cells_per_dp, R, backend, *, order, score):
     """R replicates in one batched call, as simulate_ensemble() runs fresh states
     (one copy of the parcel tables, per-replicate buffers donated)."""
-    p = flow.FlowParams(**PARAMS, order=order)
+    p = flow.FlowParams(**PARAMS, order=order, score=score)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     st0 = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
     states = batch_states(st0, R)
@@ -263,9 +270,10 @@ def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
         "open('/proc/self/clear_refs', 'w').write('5');"  # reset the peak (VmHWM)
         + (
             f"b.run_one(bm, dps, {cells_per_dp}, {backend!r}, periods=2, "
-            f"order={'sweep' if backend == 'jax' else 'sequential'!r})"
+            "order='sequential', score=False)"
             if case == "one"
-            else f"b.run_ensemble(bm, dps, {cells_per_dp}, {R}, {backend!r})"
+            else f"b.run_ensemble(bm, dps, {cells_per_dp}, {R}, {backend!r}, "
+            "order='sequential', score=True)"
         )
         + ";print(json.dumps([r0, b.rss('VmHWM')]))"
     )
@@ -279,14 +287,14 @@ def memory_child(case: str, shape, n_dp, cells_per_dp, R, backend):
     return r1 - r0
 
 
-def profile(bm, dps, cells_per_dp, backend, top=12, order="sweep"):
+def profile(bm, dps, cells_per_dp, backend, top=12, order="sequential", score=True):
     """Where one period's time goes, from JAX's profiler (XLA:CPU thunk events):
     ns per void move by operation, and the share of the whole call."""
     import collections
     import glob
     import tempfile
 
-    p = flow.FlowParams(**PARAMS, order=order)
+    p = flow.FlowParams(**PARAMS, order=order, score=score)
     t_cell = float(bm.cell_tonnes[0, 0, 0])
     st = flow.init_state(bm, dps, log_capacity=len(dps) * cells_per_dp + 8)
     tonnes = jnp.full((len(dps),), cells_per_dp * t_cell, jnp.float32)
@@ -326,13 +334,182 @@ def profile(bm, dps, cells_per_dp, backend, top=12, order="sweep"):
     return rows
 
 
+def _machine():
+    """The processor's model name and core count, as the docs quote the machine."""
+    name = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{name}, {os.cpu_count()} cores"
+
+
+def _commit():
+    """HEAD of the checkout this script runs from, '+dirty' if it has changes."""
+    git = ["git", "-C", str(HERE.parent)]
+    try:
+        head = subprocess.run(
+            [*git, "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            [*git, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def _load():
+    """The 1, 5 and 15 minute load averages (the machine may be shared)."""
+    return list(os.getloadavg())
+
+
+def _x(r):
+    return f"{r:.2f}x"
+
+
+def _range(v, fmt="{:.2f}"):
+    lo, hi = min(v), max(v)
+    return (
+        fmt.format(lo)
+        if fmt.format(lo) == fmt.format(hi)
+        else (fmt.format(lo) + "-" + fmt.format(hi))
+    )
+
+
+def markdown(result) -> str:
+    """The benchmark's tables as markdown, from the JSON this script writes
+    (``--json``): one row per case (repeats as ranges), with the command, machine,
+    date, commit and load average of the run. For docs/generated/."""
+    info, rows = result["info"], result["rows"]
+    by = {}
+    for r in rows:
+        by.setdefault((r.get("group"), r["case"]), []).append(r)
+    load = info.get("load_before"), info.get("load_after")
+    out = [
+        "<!-- generated by `python benchmarks/flow.py --markdown` from its JSON; "
+        "do not edit by hand -->",
+        "",
+        f"Command: `{info['command']}`  ",
+        f"Machine: {info['machine']}; jax {info['jax']}; {info.get('note') or ''}  ",
+        f"Date: {info['date']}; commit `{info['commit']}`; load average (1, 5, 15 "
+        f"min) {' '.join(f'{x:.2f}' for x in load[0])} before, "
+        f"{' '.join(f'{x:.2f}' for x in load[1])} after  ",
+        f"Work: grid {' x '.join(map(str, info['grid']))} cells, "
+        f"{info['drawpoints']} drawpoints, n = {info['params']['n']:g}, "
+        f"m = {info['params']['m']:g}, threshold {info['threshold']}, "
+        f"{info['dtype']}. Baseline: `benchmarks/flow_baseline.c` (a plain C loop of "
+        f"the same rule, sequential order, prefetching the candidate rows "
+        f"{info['c_ahead']} levels up), run before and after each row in the same "
+        "process; a ratio is the row's rate over the mean rate of those two C runs.",
+        "",
+    ]
+    one = [k for k in by if k[0] == "one"]
+    if one:
+        out += [
+            "| kernel | order | score | cells | run s | M moves/s | vs C loop | "
+            "vs C loop, CPU time | compile s |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|",
+        ]
+        for k in one:
+            v = by[k]
+            r0 = v[0]
+            out.append(
+                f"| {r0['backend']} | {r0['order']} | "
+                f"{'on' if r0['score'] else 'off'} | {r0['cells']:,} | "
+                f"{_range([r['run_s'] for r in v])} | "
+                f"{_range([r['moves'] / r['run_s'] / 1e6 for r in v])} | "
+                f"**{_range([r['vs_c'] for r in v])}x** | "
+                f"{_range([r['vs_c_cpu'] for r in v])}x | "
+                f"{_range([r['compile_s'] for r in v])} |"
+            )
+        c = [r for r in rows if r.get("group") == "c"]
+        if c:
+            rates = [r["moves"] / r["run_s"] / 1e6 for r in c]
+            out += ["", f"C loop: {_range(rates, '{:.1f}')} M moves/s, {len(c)} runs."]
+    ens = [k for k in by if k[0] in ("parallel", "ensemble")]
+    if ens:
+        out += [
+            "",
+            "| ensemble | order | score | threads | cells per replicate | run s | "
+            "replicates x moves / s, M | vs one C loop |",
+            "|---|---|---|---:|---:|---:|---:|---:|",
+        ]
+        for k in ens:
+            v = by[k]
+            r0 = v[0]
+            what = (
+                f"{r0['k']} C loops at once"
+                if r0["group"] == "parallel"
+                else f"{r0['backend']}, {r0['R']} replicates"
+            )
+            out.append(
+                f"| {what} | {r0.get('order', 'sequential')} | "
+                f"{'on' if r0.get('score') else 'off'} | {r0['threads']} | "
+                f"{r0['cells_each']:,} | {_range([r['run_s'] for r in v])} | "
+                f"{_range([r['moves'] / r['run_s'] / 1e6 for r in v])} | "
+                f"**{_range([r['vs_c'] for r in v])}x** |"
+            )
+    ah = [r for r in rows if r.get("group") == "c_ahead"]
+    if ah:
+        out += ["", "C loop prefetch distance (levels up; 0 = none), M moves/s: "]
+        d = {}
+        for r in ah:
+            d.setdefault(r["ahead"], []).append(r["moves"] / r["run_s"] / 1e6)
+        out[-1] += (
+            "; ".join(
+                f"{a}: {_range(v, '{:.1f}')} (median {np.median(v):.1f})"
+                for a, v in sorted(d.items())
+            )
+            + f" ({ah[0]['cells']:,} cells each, alternated)."
+        )
+    lat = [r for r in rows if r.get("group") == "latency"]
+    if lat:
+        out += [""] + [
+            f"{r['case']}: dependent {r['dependent_ns']:.0f} ns, independent "
+            f"{r['independent_ns']:.1f} ns per line.  "
+            for r in lat
+        ]
+    mem = [r for r in rows if r.get("group") == "memory"]
+    for r in mem:
+        if "grids" in r:
+            out.append(
+                f"{r['case']}: peak {r['peak_bytes'] / 1e9:.2f} GB above the loaded "
+                f"process ({r['grids']:.1f}x the int32 grid).  "
+            )
+        else:
+            out.append(
+                f"{r['case']}: {r['per_replicate_bytes'] / 1e9:.3f} GB = "
+                f"{r['per_replicate_grids']:.2f}x the int32 grid.  "
+            )
+    return "\n".join(out).rstrip() + "\n"
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--full", action="store_true", help="add the 1 M cell row")
     ap.add_argument("--small", action="store_true", help="a small grid (quick)")
     ap.add_argument("--json", type=pathlib.Path, help="write the rows to this file")
+    ap.add_argument(
+        "--markdown", type=pathlib.Path, help="write the tables as markdown here"
+    )
+    ap.add_argument(
+        "--from-json",
+        type=pathlib.Path,
+        help="run nothing: render --markdown from this JSON",
+    )
+    ap.add_argument("--note", default="", help="a line on the machine's state")
     ap.add_argument("--repeat", type=int, default=1, help="repeat each row")
     ap.add_argument("--no-jax", action="store_true", help="skip the JAX kernel")
+    ap.add_argument("--no-memory", action="store_true", help="skip the memory rows")
     ap.add_argument(
         "--latency", action="store_true", help="only the memory latency rows"
     )
@@ -340,6 +517,11 @@ def main():
         "--profile", action="store_true", help="only the per-operation profiles"
     )
     args = ap.parse_args()
+    if args.from_json:
+        if not args.markdown:
+            ap.error("--from-json needs --markdown")
+        args.markdown.write_text(markdown(json.loads(args.from_json.read_text())))
+        return
     sc = SMALL if args.small else MINE
     one_cells = [600] if args.small else [1870] + ([9346] if args.full else [])
     ens_cells, R = (100, 32) if args.small else (187, 32)  # 107 x 187 = 20 k cells
@@ -347,8 +529,13 @@ def main():
     native = flow.native_available()
     cores = os.cpu_count() or 1
     info = dict(
+        command="python " + " ".join(["benchmarks/flow.py", *sys.argv[1:]]),
+        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        commit=_commit(),
+        machine=_machine(),
+        note=args.note,
+        load_before=_load(),
         jax=jax.__version__,
-        machine=platform.processor() or platform.machine(),
         cores=cores,
         grid=sc["shape"],
         drawpoints=sc["n_dp"],
@@ -356,6 +543,7 @@ def main():
         threshold=1,
         dtype="float32",
         native=native,
+        c_ahead=C_AHEAD,
     )
     print(json.dumps(info))
     bm, dps = scenario(sc["shape"], sc["n_dp"])
@@ -363,8 +551,20 @@ def main():
     g = st0.geometry
     grid_bytes = 4 * g.size
     rows = []
+
+    def save():
+        info["load_after"] = _load()
+        result = dict(info=info, rows=rows)
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(result, indent=1))
+        if args.markdown:
+            args.markdown.parent.mkdir(parents=True, exist_ok=True)
+            args.markdown.write_text(markdown(result))
+
     lat = latency(grid_bytes)
     for row in lat:
+        row["group"] = "latency"
         print(
             f"{row['case']:<52} dependent {row['dependent_ns']:6.1f} ns, "
             f"independent {row['independent_ns']:5.1f} ns "
@@ -372,50 +572,62 @@ def main():
         )
     rows += lat
     if args.latency:
-        return
+        return save()
     if args.profile:
         for b in ["native"] * native + ["jax"]:
-            rows += profile(bm, dps, 20 if not args.small else 50, b)
-        if args.json:
-            args.json.write_text(json.dumps(dict(info=info, rows=rows), indent=1))
-        return
+            for order in ("sequential", "sweep"):
+                rows += profile(
+                    bm, dps, 20 if not args.small else 50, b, order=order, score=True
+                )
+        return save()
+
+    # the C loop's prefetch distance: 0 (none), 2, 3, 4 levels, alternated
+    ahead_cells = 100 if args.small else 300
+    for _ in range(3):
+        for a in (0, 2, 3, 4):
+            r = run_c(lib, st0, ahead_cells, ahead=a)
+            rows.append(
+                dict(group="c_ahead", case=f"C loop, prefetch {a} up", ahead=a, **r)
+            )
+    print(
+        "C loop prefetch distance, M moves/s:",
+        {
+            a: [
+                round(r["moves"] / r["run_s"] / 1e6, 1)
+                for r in rows
+                if r.get("ahead") == a and r["group"] == "c_ahead"
+            ]
+            for a in (0, 2, 3, 4)
+        },
+    )
 
     def show(row):
         rows.append(row)
         print(
-            f"{row['case']:<52}{row.get('compile_s', float('nan')):9.2f}"
+            f"{row['case']:<60}{row.get('compile_s', float('nan')):9.2f}"
             f"{row['run_s']:9.2f}{row['cells']:11,}{row['moves']:14,}"
             f"{row['moves'] / row['run_s'] / 1e6:9.2f}{row.get('vs_c', 1.0):7.2f}"
-            f"{row.get('vs_c_cpu', 1.0):9.2f}"
+            f"{row.get('vs_c_cpu', 1.0):9.2f}",
+            flush=True,
         )
 
-    print(f"{'case':<52}{'compile':>9}{'run s':>9}{'cells':>11}{'moves':>14}"
+    print(f"{'case':<60}{'compile':>9}{'run s':>9}{'cells':>11}{'moves':>14}"
           f"{'Mmove/s':>9}{'vs C':>7}{'vs C cpu':>9}")  # fmt: skip
+    # one replicate: each backend x order x score, every row between two C runs
+    cases = [
+        (b, order, score)
+        for b in ["native"] * native + ["jax"] * (not args.no_jax)
+        for order in ("sequential", "sweep")
+        for score in (True, False)
+    ]
     for cpd in one_cells:
+        n = g.n_drawpoints * cpd
+        c = run_c(lib, st0, cpd)
+        show(dict(group="c", case=f"C loop, one replicate, {n:,} cells", **c))
         for _ in range(args.repeat):
-            n = g.n_drawpoints * cpd
-            c = run_c(lib, st0, cpd)
-            show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
-            # the C loop's law first (sequential order; also without the score,
-            # which the C loop does not keep: FlowParams.score=False), then the
-            # default order (sweep) of both backends
-            cases = [
-                ("native", "sequential", True),
-                ("native", "sequential", False),
-                ("native", "sweep", True),
-            ]
-            cases = cases * native
-            # the pure-JAX kernels: the sequential order (the C loop's law, each
-            # void's carry computed at once), also without the score (which the
-            # C loop does not keep: FlowParams.score=False), and the sweep order
-            cases += [
-                ("jax", "sequential", True),
-                ("jax", "sequential", False),
-                ("jax", "sweep", True),
-            ] * (not args.no_jax)
             for b, order, score in cases:
-                if b == "jax" and cpd > 2000 and not args.full:
-                    continue
+                if b == "jax" and cpd > 2000 and order == "sweep":
+                    continue  # 1 M cells: JAX sweep takes minutes
                 r, c = bracketed(
                     lib,
                     st0,
@@ -425,17 +637,35 @@ def main():
                     ),
                     c,
                 )
-                what = order if score else f"{order}, no score"
-                show(dict(case=f"{b} ({what}), one replicate, {n:,} cells", **r))
-                show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
-    # ensemble: R replicates in one call vs R sequential C runs
+                what = f"{order}, score {'on' if score else 'off'}"
+                show(
+                    dict(
+                        group="one",
+                        case=f"{b} ({what}), one replicate, {n:,} cells",
+                        backend=b,
+                        order=order,
+                        score=score,
+                        **r,
+                    )
+                )
+                show(dict(group="c", case=f"C loop, one replicate, {n:,} cells", **c))
+        save()
+    # ensembles: R replicates in one call against one C loop (the total rate of R
+    # replicates over one C loop's rate); beside them, k C loops at once (the most
+    # any k-thread ensemble can gain over one C loop on this machine's memory)
     n = g.n_drawpoints * ens_cells
+    ens = []
+    if native:
+        ens += [("native", "sequential", True, th) for th in sorted({1, 2, cores})] + [
+            ("native", "sequential", False, cores),
+            ("native", "sweep", True, cores),
+        ]
+    if args.full and not args.no_jax:
+        ens += [("jax", "sequential", True, 1)]
+    c = run_c(lib, st0, ens_cells)
+    show(dict(group="c", case=f"C loop, one replicate, {n:,} cells", **c))
     for _ in range(args.repeat):
-        c = run_c(lib, st0, ens_cells)
-        show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
-        threads = sorted({1, 2, cores}) if native else []
         for k in sorted({2, cores}):
-            # the machine's own scaling: k C loops at once against one
             r, c = bracketed(
                 lib,
                 st0,
@@ -443,30 +673,46 @@ def main():
                 lambda k=k: run_c_parallel(lib, st0, ens_cells, k),
                 c,
             )
-            show(dict(case=f"C loop, {k} at once (threads), {n:,} cells each", **r))
-        for th in threads:
+            show(
+                dict(
+                    group="parallel",
+                    case=f"C loop, {k} at once (threads), {n:,} cells each",
+                    k=k,
+                    threads=k,
+                    cells_each=n,
+                    **r,
+                )
+            )
+        for b, order, score, th in ens:
             os.environ["JAXCAVE_FLOW_THREADS"] = str(th)
             r, c = bracketed(
                 lib,
                 st0,
                 ens_cells,
-                lambda: run_ensemble(bm, dps, ens_cells, R, "native"),
+                lambda b=b, o=order, s=score: run_ensemble(
+                    bm, dps, ens_cells, R, b, order=o, score=s
+                ),
                 c,
-                reps=1,
             )
-            r["vs_c"] = r["vs_c"]  # total rate of R replicates vs one C loop
-            show(dict(case=f"native (seq.), {R} x {n:,} cells, {th} thr.", **r))
+            what = f"{order}, score {'on' if score else 'off'}"
+            show(
+                dict(
+                    group="ensemble",
+                    case=f"{b} ({what}), {R} x {n:,} cells, {th} thr.",
+                    backend=b,
+                    order=order,
+                    score=score,
+                    R=R,
+                    threads=th,
+                    cells_each=n,
+                    **r,
+                )
+            )
+            show(dict(group="c", case=f"C loop, one replicate, {n:,} cells", **c))
         os.environ.pop("JAXCAVE_FLOW_THREADS", None)
-        if args.full and not args.no_jax:
-            r, c = bracketed(
-                lib,
-                st0,
-                ens_cells,
-                lambda: run_ensemble(bm, dps, ens_cells, R, "jax", order="sweep"),
-                c,
-            )
-            show(dict(case=f"jax (sweep), {R} x {n:,} cells, 1 device", **r))
-        show(dict(case=f"C loop, one replicate, {n:,} cells", **c))
+    save()
+    if args.no_memory:
+        return
     # memory, each case in a fresh process
     print(
         f"\npeak memory above the loaded process (int32 grid {grid_bytes / 1e6:.0f} MB)"
@@ -474,7 +720,9 @@ def main():
     for b in ["native"] * native + ["jax"] * (not args.no_jax):
         peak = memory_child("one", sc["shape"], sc["n_dp"], one_cells[0], 1, b)
         row = dict(
-            case=f"memory, {b}, one replicate, {g.n_drawpoints * one_cells[0]:,} cells",
+            group="memory",
+            case=f"memory, {b}, one replicate (sequential, score off), "
+            f"{g.n_drawpoints * one_cells[0]:,} cells",
             peak_bytes=peak,
             grids=peak / grid_bytes,
         )
@@ -489,7 +737,9 @@ def main():
         )
         per = (p8 - p2) / 6
         row = dict(
-            case=f"memory, native, ensemble, per replicate, {n:,} cells",
+            group="memory",
+            case=f"memory, native ensemble (sequential, score on), per replicate, "
+            f"{n:,} cells",
             peak_bytes_R2=p2,
             peak_bytes_R8=p8,
             per_replicate_bytes=per,
@@ -501,8 +751,7 @@ def main():
             f"(peak {p2 / 1e9:.2f} GB with 2, {p8 / 1e9:.2f} GB with 8; "
             f"32 replicates: {(p2 + 30 * per) / 1e9:.1f} GB)"
         )
-    if args.json:
-        args.json.write_text(json.dumps(dict(info=info, rows=rows), indent=1))
+    save()
 
 
 if __name__ == "__main__":
