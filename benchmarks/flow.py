@@ -105,9 +105,10 @@ def scenario(shape, n_dp):
 PARAMS = dict(n=4.0, m=0.0)
 
 
-# how many levels above the void the C loop prefetches its candidate rows: measured
-# 2, 3, 4 (and 0) on the mine grid, alternated in one process (`--ahead`,
-# docs/performance.md); the best is the baseline
+# how many levels above the void the C loop prefetches its candidate rows. main()
+# measures 0, 2, 3 and 4 on the run's grid, alternated, and makes the fastest of 2, 3
+# and 4 (by median) the baseline of the run, unless --ahead (or FLOW_BASELINE_AHEAD)
+# names one
 C_AHEAD = int(os.environ.get("FLOW_BASELINE_AHEAD", "3"))
 
 
@@ -494,6 +495,7 @@ def markdown(result) -> str:
 
 
 def main():
+    global C_AHEAD  # the run's baseline, chosen below
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--full", action="store_true", help="add the 1 M cell row")
     ap.add_argument("--small", action="store_true", help="a small grid (quick)")
@@ -507,6 +509,12 @@ def main():
         help="run nothing: render --markdown from this JSON",
     )
     ap.add_argument("--note", default="", help="a line on the machine's state")
+    ap.add_argument(
+        "--ahead",
+        type=int,
+        default=None,
+        help="the C loop's prefetch distance (default: the fastest of 2, 3, 4)",
+    )
     ap.add_argument("--repeat", type=int, default=1, help="repeat each row")
     ap.add_argument("--no-jax", action="store_true", help="skip the JAX kernel")
     ap.add_argument("--no-memory", action="store_true", help="skip the memory rows")
@@ -589,17 +597,24 @@ def main():
             rows.append(
                 dict(group="c_ahead", case=f"C loop, prefetch {a} up", ahead=a, **r)
             )
+    rates = {
+        a: [
+            r["moves"] / r["run_s"] / 1e6
+            for r in rows
+            if r.get("ahead") == a and r["group"] == "c_ahead"
+        ]
+        for a in (0, 2, 3, 4)
+    }
     print(
         "C loop prefetch distance, M moves/s:",
-        {
-            a: [
-                round(r["moves"] / r["run_s"] / 1e6, 1)
-                for r in rows
-                if r.get("ahead") == a and r["group"] == "c_ahead"
-            ]
-            for a in (0, 2, 3, 4)
-        },
+        {a: [round(x, 1) for x in v] for a, v in rates.items()},
     )
+    if args.ahead is not None:
+        C_AHEAD = args.ahead
+    elif "FLOW_BASELINE_AHEAD" not in os.environ:
+        C_AHEAD = max((2, 3, 4), key=lambda a: float(np.median(rates[a])))
+    info["c_ahead"] = C_AHEAD
+    print(f"baseline: the C loop prefetching {C_AHEAD} levels up")
 
     def show(row):
         rows.append(row)
