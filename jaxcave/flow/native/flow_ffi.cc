@@ -29,7 +29,9 @@
 // as the copy is written back. The sequential carry with m = 0 draws its proposals
 // (d^-n over all 9, taken if granular, else redrawn from Eq. 4: exact) 16 moves
 // ahead and prefetches the cell the void will reach, so its reads do not wait on
-// each other; with m != 0 it prefetches a line up in the 9 columns around the void;
+// each other, and its score reads the mask of granular candidates from a bitmap of
+// the grid (1.5 MB on the mine grid: in cache) instead of 9 cells of the working
+// copy; with m != 0 it prefetches a line up in the 9 columns around the void;
 // a sweep prefetches the cells of the voids a few slots ahead (the voids of a sweep
 // are independent).
 // d50 enters through a per-worker table of (ln d50, d50^-m) filled at first touch.
@@ -203,6 +205,11 @@ struct Replicate {
   Tab* tab;
 
   int64_t up[9], nb[18];
+  // Granularity (grid >= 0) of every cell, one bit per cell in the state's layout
+  // ((z, y, x), x fastest), for the d/dn score of the m = 0 sequential carry; null
+  // where nothing reads it. bup: the 9 candidates' offsets in that layout.
+  uint8_t* bits = nullptr;
+  int64_t bup[9];
   double wd[9], lnd9[9];
   float stepf[9];  // metres, added to a moving parcel's cell
   int64_t moves = 0;
@@ -296,7 +303,7 @@ struct Replicate {
   // Returns true if anything changed.
   bool carry(Rng& rng, int64_t s) {
     if (m != 0.0) return carry_t(rng, s);
-    return P.score ? carry_m0<true>(rng, s) : carry_m0<false>(rng, s);
+    return bits ? carry_m0<true>(rng, s) : carry_m0<false>(rng, s);
   }
 
   // Inverse-CDF choice among the 9 weights w (total > u >= 0): the first candidate
@@ -453,9 +460,28 @@ struct Replicate {
     return (t - (double)i) < aprob[i] ? i : alias[i];
   }
 
+  // The three granularity bits of the row that starts at bit b of the bitmap (the
+  // cells x - 1, x, x + 1 of a row: bits 0, 1, 2); one 2-byte read.
+  unsigned row3(int64_t b) const {
+    uint16_t w;
+    std::memcpy(&w, bits + (b >> 3), 2);
+    return (unsigned)(w >> (b & 7)) & 7u;
+  }
+  // The mask of granular candidates of a void at bit b (bit r for candidate r,
+  // r = 3 (dy + 1) + dx + 1): three row reads of the bitmap, which on the mine grid
+  // (1.5 MB) stays in the caches, where the 9 cells are 9 lines of the 96 MB working
+  // grid.
+  unsigned mask_bits(int64_t b) const {
+    return row3(b + bup[0]) | row3(b + bup[3]) << 3 | row3(b + bup[6]) << 6;
+  }
+  void set_bit(int64_t b) { bits[b >> 3] |= (uint8_t)(1u << (b & 7)); }
+  void clear_bit(int64_t b) { bits[b >> 3] &= (uint8_t)~(1u << (b & 7)); }
+
   // Carry for m = 0; with Score, the d/dn score by mask of granular candidates (and
-  // for several d50 the trail for the d/dm score), which needs all 9 cells of every
-  // move; without, a move reads the proposed cell only. The moves are the same.
+  // for several d50 the trail for the d/dm score), read from the bitmap `bits`
+  // (kept equal to grid >= 0: the cell a void leaves gets a parcel, the cell it
+  // reaches loses one); without, nothing of it. Either way a move reads the proposed
+  // cell only (all 9 to redraw): the moves are the same.
   template <bool Score>
   bool carry_m0(Rng& rng, int64_t s) {
     if (!ring_full) {
@@ -463,6 +489,8 @@ struct Replicate {
       ring_full = true;
     }
     int64_t v = spos[s];
+    // b: the void's bit in the bitmap (the state's layout)
+    int64_t b = Score ? to_state(v, P.sx * P.sy, P.sz) : 0;
     // la: where the void is after the kAhead proposals in the ring, if all are taken
     // (only cells at least a column and a row from either end of the grid are
     // prefetched, with their 9 candidates: the addresses stay in the grid)
@@ -478,13 +506,11 @@ struct Replicate {
       const int j0 = ring[head];
       int32_t x = grid[v + up[j0]];
       int32_t mk[9];
-      if (Score)
-        for (int r = 0; r < 9; r++) mk[r] = grid[v + up[r]];
       int j = j0;
       if (x < 0) {  // proposal not granular: Eq. 4 over the granular candidates
         double w[9], tot = 0.0;
         for (int r = 0; r < 9; r++) {
-          if (!Score) mk[r] = grid[v + up[r]];
+          mk[r] = grid[v + up[r]];
           w[r] = mk[r] >= 0 ? wd[r] : 0.0;
           tot += w[r];
         }
@@ -505,19 +531,15 @@ struct Replicate {
       ring[head] = jn;
       head = (head + 1) & (kAhead - 1);
       la += up[jn];
-      if ((uint64_t)(la - lo) < span) {
-        if (Score)
-          for (int r = 0; r < 9; r++) __builtin_prefetch(grid.p + la + up[r]);
-        else
-          __builtin_prefetch(grid.p + la);
-      }
+      if ((uint64_t)(la - lo) < span) __builtin_prefetch(grid.p + la);
       if (Score) {  // d/dn log p_j = E_p[ln d] - ln d_j: moves counted by mask and
                     // by j, and summed once after the period (score_counts)
-        unsigned mask = 0;
-        for (int r = 0; r < 9; r++) mask |= (unsigned)(mk[r] >= 0) << r;
-        n_mask[mask]++;
+        n_mask[mask_bits(b)]++;
         n_mask[512 + j]++;
         if (!uniform_d50) tr[ntr++] = pack(v, j);
+        set_bit(b);  // the parcel x moves down into v
+        b += bup[j];
+        clear_bit(b);  // the void takes its cell
       }
       v = move(v, j, x);
       nmv++;
@@ -749,6 +771,7 @@ struct Replicate {
       for (int dx = -1; dx <= 1; dx++, r++) {
         const double d = std::sqrt(1.0 + dx * dx + dy * dy);  // cells: cs cancels
         up[r] = oz + dy * oy + dx * ox;
+        bup[r] = sx * sy + dy * sx + dx;
         nb[r] = dy * oy + dx * ox;
         nb[9 + r] = up[r];
         wd[r] = std::exp(-n * std::log(d));
@@ -819,6 +842,7 @@ struct Replicate {
         if (sact[s] || !(owed[d] >= (Rp)0.5 * t)) continue;
         const int32_t lc = book_draw(d, mk, t);
         leave(cell, mk);
+        if (bits) clear_bit(to_state(cell, P.sx * P.sy, P.sz));
         spos[s] = (int32_t)cell;
         sbirth[s] = lc;
         sact[s] = true;
@@ -890,8 +914,25 @@ struct Scratch {
   }
 };
 struct Worker {
-  Scratch grid, claims, tab;
+  Scratch grid, claims, tab, bits;
 };
+
+// The bitmap of the state's grid (bit p: st[p] >= 0, a parcel), 8 cells a byte in
+// order, for Replicate::bits; 8 bytes of zeros after it, so that a 2-byte read
+// of the last row stays inside.
+size_t bits_bytes(int64_t size) { return (size_t)(size + 7) / 8 + 8; }
+void pack_bits(const int32_t* st, int64_t size, uint8_t* bits) {
+  const int64_t full = size / 8;
+  for (int64_t i = 0; i < full; i++) {
+    const int32_t* c = st + 8 * i;
+    unsigned byte = 0;
+    for (int k = 0; k < 8; k++) byte |= (unsigned)(c[k] >= 0) << k;
+    bits[i] = (uint8_t)byte;
+  }
+  std::memset(bits + full, 0, bits_bytes(size) - (size_t)full);
+  for (int64_t p = 8 * full; p < size; p++)
+    if (st[p] >= 0) bits[p >> 3] |= (uint8_t)(1u << (p & 7));
+}
 
 std::mutex g_pool_mu;
 std::vector<Worker> g_pool;
@@ -1041,6 +1082,15 @@ ffi::Error run_batch(const Problem& P0, std::vector<View>& in, std::vector<View>
         rep.claim = static_cast<int32_t*>(wk.claims.p);
         std::memset(rep.claim, 0x7F, sizeof(int32_t) * (size_t)P.size);
       }
+      if (P.order == kOrderSequential && P.score && nm[1] == 0) {
+        // the score of the m = 0 carry reads granularity from a bitmap
+        if (!wk.bits.reserve(bits_bytes(P.size))) {
+          oom = true;
+          return;
+        }
+        rep.bits = static_cast<uint8_t*>(wk.bits.p);
+        pack_bits(st_grid, P.size, rep.bits);
+      }
       stage_cells(P, st_grid, cells);
       rep.run();
       unstage_cells(P, cells, st_grid, lm, dist, *in[A_PERIOD].at<int32_t>(r));
@@ -1061,7 +1111,7 @@ ffi::Error run_batch(const Problem& P0, std::vector<View>& in, std::vector<View>
   }
   if (oom)
     return ffi::Error(ffi::ErrorCode::kResourceExhausted,
-                      "native flow kernel: out of memory for the d50 table");
+                      "native flow kernel: out of memory for its scratch (grid copy, bitmap, d50 table)");
   return ffi::Error::Success();
 }
 
