@@ -2,23 +2,29 @@
 
 python benchmarks/flow.py            # mine grid 145 x 205 x 400, 107 drawpoints,
                                      # n = 4, m = 0, threshold 1: 200 k cells, one
-                                     # replicate; 32 x 20 k cells ensemble; memory
-python benchmarks/flow.py --full     # + the 1 M cell row and the JAX ensemble
+                                     # replicate; 32 x 20 k cells ensembles; memory
+python benchmarks/flow.py --full     # + the 1 M cell rows and the JAX ensemble
 python benchmarks/flow.py --small    # 60 x 60 x 120, 9 drawpoints (quick check)
-python benchmarks/flow.py --json out.json   # also write every row as JSON
+python benchmarks/flow.py --json out.json --markdown docs/generated/flow_benchmark.md
+python benchmarks/flow.py --from-json out.json --markdown table.md   # render only
 
-Every ratio is taken within this process: each of our runs is bracketed by runs of
-the C loop (benchmarks/flow_baseline.c, cc -O3 -march=native, built into
-benchmarks/_build/) on the same work, and divided by their mean rate (the load of a
-shared machine drifts). Rates are void moves per second; compile (trace + XLA) time
-is reported apart from run time. The ensemble row compares the replicate throughput
-of one batched call (backend="native": replicates on threads, JAXCAVE_FLOW_THREADS
-= 1, 2, all cores) with R sequential C runs; beside it, k C loops run at once in
-threads (k = 2, all cores) show how far the machine's cores scale on this work, the
-bound of any k-thread ensemble against one C loop. Memory rows run each case in a fresh
-child process and report its peak resident memory minus that of the same process
-before the run (the block model and jax loaded), per replicate, and as a multiple of
-the int32 grid. float32 (JAX's default).
+Rows: one replicate for each backend (native, jax) x order (sequential, sweep) x
+score (on, off), FlowParams.order and .score set explicitly in every row; ensembles
+of 32 replicates (native: sequential with the score on 1 and 2 threads, without it,
+and the sweep order) beside k C loops run at once in threads (k = 2, all cores), the
+bound of any k-thread ensemble against one C loop on this machine's memory.
+
+The baseline is benchmarks/flow_baseline.c (cc -O3 -march=native, built into
+benchmarks/_build/): a plain C loop of the same rule in the sequential order that
+prefetches its candidate rows a few levels up; each run measures 0, 2, 3 and 4 levels
+(alternated) and takes the fastest of 2, 3 and 4 as the run's baseline (--ahead to fix
+one). Every ratio is taken within this process: each of our runs is bracketed by runs
+of the C loop on the same work and divided by their mean rate (the load of a shared
+machine drifts); the JSON records the load average before and after. Rates are void
+moves per second; compile (trace + XLA) time is reported apart from run time. Memory
+rows run each case in a fresh child process and report its peak resident memory minus
+that of the same process before the run (the block model and jax loaded), per
+replicate, and as a multiple of the int32 grid. float32 (JAX's default).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import json
 import os
 import pathlib
 import platform
+import shlex
 import subprocess
 import sys
 import time
@@ -537,7 +544,7 @@ def main():
     native = flow.native_available()
     cores = os.cpu_count() or 1
     info = dict(
-        command="python " + " ".join(["benchmarks/flow.py", *sys.argv[1:]]),
+        command="python " + shlex.join(["benchmarks/flow.py", *sys.argv[1:]]),
         date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         commit=_commit(),
         machine=_machine(),
