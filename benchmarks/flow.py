@@ -523,6 +523,18 @@ def main():
         help="the C loop's prefetch distance (default: the fastest of 2, 3, 4)",
     )
     ap.add_argument("--repeat", type=int, default=1, help="repeat each row")
+    ap.add_argument(
+        "--cells",
+        type=int,
+        default=None,
+        help="cells per drawpoint of the one-replicate rows (default 1870: 200 k)",
+    )
+    ap.add_argument(
+        "--ens-cells",
+        type=int,
+        default=None,
+        help="cells per drawpoint of each ensemble replicate (default 187: 20 k)",
+    )
     ap.add_argument("--no-jax", action="store_true", help="skip the JAX kernel")
     ap.add_argument("--no-memory", action="store_true", help="skip the memory rows")
     ap.add_argument(
@@ -540,6 +552,10 @@ def main():
     sc = SMALL if args.small else MINE
     one_cells = [600] if args.small else [1870] + ([9346] if args.full else [])
     ens_cells, R = (100, 32) if args.small else (187, 32)  # 107 x 187 = 20 k cells
+    if args.cells:
+        one_cells = [args.cells]
+    if args.ens_cells:
+        ens_cells = args.ens_cells
     lib = build_c()
     native = flow.native_available()
     cores = os.cpu_count() or 1
@@ -597,7 +613,7 @@ def main():
         return save()
 
     # the C loop's prefetch distance: 0 (none), 2, 3, 4 levels, alternated
-    ahead_cells = 100 if args.small else 300
+    ahead_cells = min(100 if args.small else 300, one_cells[0])
     for _ in range(3):
         for a in (0, 2, 3, 4):
             r = run_c(lib, st0, ahead_cells, ahead=a)
