@@ -459,9 +459,10 @@ def markdown(result) -> str:
                 if r0["group"] == "parallel"
                 else f"{r0['backend']}, {r0['R']} replicates"
             )
+            sc = "-" if r0["group"] == "parallel" else "on" if r0["score"] else "off"
             out.append(
                 f"| {what} | {r0.get('order', 'sequential')} | "
-                f"{'on' if r0.get('score') else 'off'} | {r0['threads']} | "
+                f"{sc} | {r0['threads']} | "
                 f"{r0['cells_each']:,} | {_range([r['run_s'] for r in v])} | "
                 f"{_range([r['moves'] / r['run_s'] / 1e6 for r in v])} | "
                 f"**{_range([r['vs_c'] for r in v])}x** |"
