@@ -1,7 +1,9 @@
 """Fit of n to a marker trial on a synthetic mine whose markers were produced by the
 model itself with a known n (= 4).
 
-Run in the sweep order, where the fit was documented (docs/cave.md). In the default,
+Run in the sweep order, where the fit was documented (docs/cave.md): n = 3.70 +- 0.50
+on 2026-12-22 (native kernel, 384 s on the shared, loaded 2-core machine). In the
+default,
 sequential order the same fit (64 replicates, native kernel) did not resolve the
 slope: dE[S]/dn = -0.0088 +- 0.027 at n = 2 and -0.0089 +- 0.021 at n = 5, and the
 Newton steps oscillated between the two (measured 2026-12-22 on the shared 2-core
