@@ -454,7 +454,7 @@ def _check_history(history, initial, lead: int, periods_done: int) -> None:
     per-period shape)`` and dtype kind, its floats finite (a mean over the cells
     drawn, d50 and the attributes, may be NaN only where the drawpoint drew no
     cell that period, or for an attribute the block model lacks somewhere), and
-    counts and tonnes >= 0."""
+    counts and tonnes drawn >= 0."""
     geo = initial.geometry
     D, M, A = geo.n_drawpoints, geo.n_materials, len(geo.attribute_names)
     per_period = {
@@ -491,7 +491,8 @@ def _check_history(history, initial, lead: int, periods_done: int) -> None:
                 f"history {f}: not finite (replicate {r}, period {p}{at}, "
                 f"{h[(r, p, *rest)]!r})"
             )
-    for f in ("tonnes", "tonnes_by_material", "cells", "owed", "sweeps", "moves"):
+    # (owed may be negative: a cell drawn beyond the tonnes owed is carried)
+    for f in ("tonnes", "tonnes_by_material", "cells", "sweeps", "moves"):
         if f in fields and np.any(np.asarray(getattr(history, f)) < 0):
             raise ValueError(f"history {f}: negative")
     if np.any(np.asarray(history.d50)[drew] <= 0):
