@@ -393,6 +393,13 @@ def _range(v, fmt="{:.2f}"):
     )
 
 
+def _write_markdown(path: pathlib.Path, result) -> None:
+    """The generated table, and beside it the JSON it was rendered from, which
+    ``python -m jaxcave._docs check`` re-renders to catch a hand edit."""
+    path.write_text(markdown(result))
+    path.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
+
+
 def markdown(result) -> str:
     """The benchmark's tables as markdown, from the JSON this script writes
     (``--json``): one row per case (repeats as ranges), with the command, machine,
@@ -548,7 +555,7 @@ def main():
     if args.from_json:
         if not args.markdown:
             ap.error("--from-json needs --markdown")
-        args.markdown.write_text(markdown(json.loads(args.from_json.read_text())))
+        _write_markdown(args.markdown, json.loads(args.from_json.read_text()))
         return
     sc = SMALL if args.small else MINE
     one_cells = [600] if args.small else [1870] + ([9346] if args.full else [])
@@ -592,7 +599,7 @@ def main():
             args.json.write_text(json.dumps(result, indent=1))
         if args.markdown:
             args.markdown.parent.mkdir(parents=True, exist_ok=True)
-            args.markdown.write_text(markdown(result))
+            _write_markdown(args.markdown, result)
 
     lat = latency(grid_bytes)
     for row in lat:

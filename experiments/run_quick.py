@@ -5,6 +5,8 @@ the generated tables the docs include (``docs/generated/*.json``).
     python experiments/run_quick.py flow_calibration travel_distance
 
 Prints one row per experiment (status, seconds) and exits 1 when any failed. An
+experiment whose reference table has not been rendered from a full run yet runs
+and is reported as ``unchecked`` (its values are printed, not compared). An
 experiment listed in ``EXPECTED_TO_FAIL`` whose output shows the stated cause is
 reported as ``xfail`` (printed, with its output's tail, not hidden); if it passes,
 the runner says so and fails, so the entry is removed.
@@ -66,7 +68,9 @@ def main(argv):
             rc, out = -1, f"timed out after {LIMIT_S} s\n{e.stdout or ''}"
         dt = time.perf_counter() - t0
         exp = EXPECTED_TO_FAIL.get(name)
-        if rc == 0 and exp is None:
+        if rc == 0 and exp is None and "NO REFERENCE TABLE" in out:
+            status = "unchecked (no reference table)"
+        elif rc == 0 and exp is None:
             status = "pass"
         elif rc != 0 and exp is not None and exp[0] in out:
             status = "xfail"

@@ -62,6 +62,7 @@ CHECKED_PAGES = (
 
 _failures: list[str] = []
 _checks: list[tuple] = []
+_unchecked: list[str] = []  # quick runs whose reference table is not rendered yet
 
 
 # --- provenance -------------------------------------------------------------
@@ -181,7 +182,9 @@ def _fmt(v) -> str:
 def _compare(data):
     ref_path = GENERATED / f"{data['name']}.json"
     if not ref_path.exists():
-        _fail(data["name"], "-", f"no reference docs/generated/{ref_path.name}")
+        # a table not yet rendered from a full run: said loudly (run_quick.py
+        # reports the experiment as "unchecked"), not a silent pass
+        _unchecked.append(f"{data['name']}: no docs/generated/{ref_path.name}")
         return
     ref = json.loads(ref_path.read_text())
     for key, h in data["headline"].items():
@@ -221,7 +224,9 @@ def finish_quick(experiment: str) -> None:
     for name, key, v, r, tol, how, ok in _checks:
         print(f"| {name} | {key} | {v:.6g} | {r:.6g} | {tol:.3g} | {how} | "
               f"{'yes' if ok else 'NO'} |")  # fmt: skip
-    if not _checks:
+    for why in _unchecked:
+        print(f"NO REFERENCE TABLE, headline values not checked: {why}")
+    if not _checks and not _unchecked:
         print("NO CHECKS RAN")
         sys.exit(1)
     if _failures:
@@ -346,6 +351,22 @@ def _paragraphs(text):
     return [p for p in re.split(r"\n\s*\n|\n(?=\s*[-*] )", text) if p.strip()]
 
 
+def _render_any(root, data) -> str:
+    """A generated page's rendering: an experiment table (:func:`render_markdown`),
+    or a ``benchmarks/flow.py --json`` result (``{"info", "rows", ...}``, rendered by
+    that script's own ``markdown``)."""
+    if "headline" in data or "info" not in data:
+        return render_markdown(data)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "_bench_flow", root / "benchmarks" / "flow.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.markdown(data)
+
+
 def check(root=ROOT) -> list[str]:
     """The docs-number check; returns the problems (empty: pass)."""
     problems = []
@@ -354,7 +375,7 @@ def check(root=ROOT) -> list[str]:
         js = md.with_suffix(".json")
         if not js.exists():
             problems.append(f"docs/generated/{md.name}: no {js.name} beside it")
-        elif render_markdown(json.loads(js.read_text())) != md.read_text():
+        elif _render_any(root, json.loads(js.read_text())) != md.read_text():
             problems.append(
                 f"docs/generated/{md.name}: differs from the rendering of {js.name} "
                 "(edited by hand? rerun `python -m jaxcave._docs render`)"
