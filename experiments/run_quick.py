@@ -36,13 +36,7 @@ EXPERIMENTS = (
 )
 #: name -> (text the failure's output must contain, why): a known failure with a fix
 #: on its way. Anything else that fails, fails CI.
-EXPECTED_TO_FAIL = {
-    "travel_distance": (
-        "EquinoxRuntimeError",
-        "fit_bccm_travel aborts when a trial step hits a library check under jit "
-        "(issue 24 item 1); expected to pass once the `robust` branch's fix is merged",
-    ),
-}
+EXPECTED_TO_FAIL: dict[str, tuple[str, str]] = {}
 LIMIT_S = 600  # per experiment
 
 
