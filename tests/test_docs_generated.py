@@ -14,6 +14,7 @@ def layout(tmp_path, monkeypatch):
     monkeypatch.setattr(_docs, "GENERATED", tmp_path / "docs" / "generated")
     monkeypatch.setattr(_docs, "_failures", [])
     monkeypatch.setattr(_docs, "_checks", [])
+    monkeypatch.setattr(_docs, "_unchecked", [])
     (tmp_path / "docs").mkdir()
     return tmp_path
 
@@ -42,7 +43,17 @@ def test_stated_tolerance_and_missing_reference(layout):
         "R": dict(value=0.3515, tol=0.002)})  # fmt: skip
     assert _docs._failures == []
     _docs.write_table("u", "T", ["k"], [], quick=True, headline={"R": 1.0})
-    assert len(_docs._failures) == 1 and "no reference" in _docs._failures[0]
+    # no reference table yet: reported as unchecked (printed), not passed silently
+    assert _docs._failures == []
+    assert (
+        len(_docs._unchecked) == 1 and "no docs/generated/u.json" in _docs._unchecked[0]
+    )
+
+
+def test_unchecked_quick_run_is_printed(layout, capsys):
+    _docs.write_table("u", "T", ["k"], [], quick=True, headline={"R": 1.0})
+    _docs.finish_quick("u")  # no failure: returns
+    assert "NO REFERENCE TABLE" in capsys.readouterr().out
 
 
 def test_check_numbers_in_paragraphs_linking_a_table(layout):
