@@ -3,6 +3,7 @@ the generated tables the docs include (``docs/generated/*.json``).
 
     python experiments/run_quick.py             # all, one after another
     python experiments/run_quick.py flow_calibration travel_distance
+    python experiments/run_quick.py --budget 900  # CI: start none after 900 s
 
 Prints one row per experiment (status, seconds) and exits 1 when any failed. An
 experiment whose reference table has not been rendered from a full run yet runs
@@ -41,6 +42,10 @@ LIMIT_S = 600  # per experiment
 
 
 def main(argv):
+    budget = None  # --budget S: start no experiment after S seconds (CI's time limit)
+    if "--budget" in argv:
+        i = argv.index("--budget")
+        budget, argv = float(argv[i + 1]), argv[:i] + argv[i + 2 :]
     names = argv or list(EXPERIMENTS)
     unknown = sorted(set(names) - set(EXPERIMENTS))
     if unknown:
@@ -51,6 +56,10 @@ def main(argv):
     t_all = time.perf_counter()
     for name in names:
         t0 = time.perf_counter()
+        if budget is not None and t0 - t_all > budget:
+            # said in the table, not hidden: the run ends inside CI's time limit
+            rows.append((name, f"NOT RUN (past the {budget:.0f} s budget)", 0.0))
+            continue
         try:
             p = subprocess.run(
                 [sys.executable, str(HERE / f"{name}.py"), "--quick"],
