@@ -178,9 +178,11 @@ def test_zero_alpha_without_stress_reproduces_the_flow_only_report(tmp_path):
             # the same keys: every flow column is equal as written
             for k, v in x.items():
                 key = "d50_cell" + k[3:] if k.startswith("d50_m") else k
-                if k.startswith("CU_PCT"):
-                    # grades: the carried UCS attribute changes the attribute
-                    # array's shape, so sums may round differently (1 ulp seen)
+                if k.startswith(("CU_PCT", "d50_m")):
+                    # tonnage-weighted means (grades, d50): the carried UCS
+                    # attribute changes the attribute array's shape, so sums may
+                    # round differently (1 ulp seen in both); tonnes, counts and
+                    # every other column stay exactly equal
                     assert _f(y[key]) == pytest.approx(_f(v), rel=1e-12, nan_ok=True)
                 else:
                     assert y[key] == v, (name, k)

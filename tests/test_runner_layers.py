@@ -26,6 +26,8 @@ LAYERS = (
             "_sparse",
             "_coupling",
             "_cave",
+            "_waste_grades",
+            "_draw_column",
             "_draw_control",
             "_inputs",
         ),
@@ -33,9 +35,16 @@ LAYERS = (
     ("simulate", ("_checkpoint", "_simulate")),
     (
         "report",
-        ("_report", "_figures", "_cave_report", "_draw_control_report", "_outputs"),
+        (
+            "_report",
+            "_figures",
+            "_cave_report",
+            "_draw_control_report",
+            "_grade_tonnage",
+            "_outputs",
+        ),
     ),
-    ("run", ("_run", "__init__")),
+    ("run", ("_run", "_calibrate_flow", "__init__")),
 )
 STAGE = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}
 # the reading order: within a stage, a module imports only those listed before it

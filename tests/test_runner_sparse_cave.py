@@ -114,13 +114,19 @@ def test_the_cave_grows_period_by_period(runs):
         (),
         caved_period=res.cave["caved_periods"],
     )
+    back = summ.per_replicate["cave_back_m_by_period"][0]
+    np.testing.assert_array_equal(back, np.array(BACKS)[:, None] - FLOOR + 0 * back)
+    # the column height (column_t / tonnes per metre) grows with the cave; it is at
+    # most the cave back (absent and topography-cut cells of the tributary area
+    # make it lower where they lie below the back)
     h = summ.per_replicate["column_height_m_by_period"][0]
-    np.testing.assert_array_equal(h, np.array(BACKS)[:, None] - FLOOR + 0 * h)
+    assert np.all(np.diff(h, axis=0) > 0) and np.all(h <= back + 1e-9)
     col = summ.per_replicate["column_t_by_period"][0]
     assert np.all(np.diff(col, axis=0) > 0)
     rows = {r["drawpoint"]: r for r in _rows(out / "drawpoint_summary.csv")}
     for d, name in enumerate(res.inputs.drawpoints.names):
-        assert float(rows[name]["column_height_m"]) == BACKS[-1] - FLOOR
+        assert float(rows[name]["cave_back_m"]) == BACKS[-1] - FLOOR
+        assert float(rows[name]["column_height_m"]) == pytest.approx(h[-1, d])
         assert float(rows[name]["column_t"]) == pytest.approx(col[-1, d], rel=1e-12)
         t = float(rows[name]["tonnes"])
         assert float(rows[name]["hod_pct"]) == pytest.approx(

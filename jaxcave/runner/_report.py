@@ -177,7 +177,10 @@ class DrawpointSummary:
         per_replicate: every summarised quantity per replicate, arrays ``(R, D)``:
             ``tonnes``, ``hod_m``, ``hod_pct``, ``dilution_pct``,
             ``dilution_entry_pct``, the grades; and ``hod_m_by_period``,
-            ``hod_pct_by_period`` ``(R, P, D)`` (HOD at the end of each period).
+            ``hod_pct_by_period``, ``column_t_by_period`` (t),
+            ``column_height_m_by_period`` and ``cave_back_m_by_period`` (m)
+            ``(R, P, D)``: HOD and draw column at the end of each period (a
+            ``[cave]`` run's column grows with the cave).
         draw_columns: the tributary areas and draw columns
             (:class:`jaxcave.runner._draw_column.DrawColumns`), the same the
             draw-control rule uses.
@@ -243,8 +246,10 @@ def drawpoint_summary(
         dc = run_draw_columns(inputs) if columns is None else columns
         col_p = np.broadcast_to(dc.column_t, (R, P, D))
         tpm_p = np.broadcast_to(dc.tonnes_per_m, (R, P, D))
+        h_p = np.broadcast_to(dc.column_height_m, (R, P, D))
+        back_p = np.broadcast_to(dc.cave_back_m, (R, P, D))
     else:
-        dc, col_p, tpm_p = cave_columns(inputs, caved_period, P)
+        dc, col_p, tpm_p, h_p, back_p = cave_columns(inputs, caved_period, P)
     col = dc.column_t
     tbm = np.asarray(hist.tonnes_by_material, float)
     dil_t = tbm[..., list(inputs.diluent_ids)].sum(axis=-1)
@@ -329,6 +334,8 @@ def drawpoint_summary(
         per["hod_m_by_period"] = cum / np.where(tpm_p > 0, tpm_p, np.nan)
         per["hod_pct_by_period"] = 100.0 * cum / np.where(col_p > 0, col_p, np.nan)
         per["column_t_by_period"] = np.asarray(col_p)
+        per["column_height_m_by_period"] = np.asarray(h_p, float)
+        per["cave_back_m_by_period"] = np.asarray(back_p, float)
     return DrawpointSummary(cols, per, dc, definition)
 
 
@@ -339,12 +346,13 @@ def cave_columns(inputs: FlowInputs, caved_period, P: int):
     period (blocks with ``0 <= caved_period <= p``), so a growing cave grows the
     columns. Periods whose cave is unchanged are computed once. Returns the last
     period's :class:`DrawColumns` with the replicate means of its column fields,
-    and the column tonnes and tonnes per metre ``(R, P, D)``."""
+    and the column tonnes, tonnes per metre, column height and cave back (m)
+    ``(R, P, D)``."""
     cp = np.asarray(caved_period)
     bm = inputs.block_model
     memo: dict[bytes, DrawColumns] = {}
     R, D = cp.shape[0], len(inputs.drawpoints)
-    col, tpm = np.zeros((R, P, D)), np.zeros((R, P, D))
+    col, tpm, height, back = (np.zeros((R, P, D)) for _ in range(4))
     last = []
     for r in range(R):
         for p in range(P):
@@ -357,11 +365,13 @@ def cave_columns(inputs: FlowInputs, caved_period, P: int):
                     caved=np.asarray(b.granular),
                 )
             col[r, p], tpm[r, p] = memo[key].column_t, memo[key].tonnes_per_m
+            height[r, p] = memo[key].column_height_m
+            back[r, p] = memo[key].cave_back_m
         last.append(memo[key])
     fields = ("tonnes_per_m", "column_t", "ore_t", "column_height_m", "cave_back_m")
     fields += ("ore_height_m",)
     mean = {f: np.mean([getattr(c, f) for c in last], axis=0) for f in fields}
-    return dataclasses.replace(last[0], **mean), col, tpm
+    return dataclasses.replace(last[0], **mean), col, tpm, height, back
 
 
 def _dilution_entry(state, diluent, col_p) -> np.ndarray:
