@@ -57,14 +57,16 @@ def rilling():
     return rows
 
 
-def markers():
-    """Recovery metrics of ensembles at several n against a trial made at n = 4."""
-    nx, ny, nz = 9, 5, 12
-    bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cell_size=1.0)
+NX, NY, NZ = 9, 5, 12  # the synthetic marker mine (1 m cells, two drawpoints)
+
+
+def _trial(cells, *, periods):
+    """The synthetic mine, its schedule (60 t a period at each drawpoint), the
+    marked cells' flat ids and their recoveries in a trial made at n = 4."""
+    bm = flow.BlockModel(np.zeros((NX, NY, NZ), int), 2000.0, 0.3, cell_size=1.0)
     dps = flow.Drawpoints(["a", "b"], [(2, 2, 0), (6, 2, 0)])
-    sched = np.full((4, 2), 60.0)
-    cells = [(i, j, k) for i in range(nx) for j in (1, 2, 3) for k in (2, 5, 8)]
-    cid = jnp.asarray([(i * ny + j) * nz + k for i, j, k in cells])
+    sched = np.full((periods, 2), 60.0)
+    cid = np.array([(i * NY + j) * NZ + k for i, j, k in cells])
     truth, _ = flow.simulate(
         bm,
         dps,
@@ -73,7 +75,14 @@ def markers():
         key=jax.random.key(100),
         progress=False,
     )
-    obs = M.synthetic_recoveries(truth, cid)
+    return bm, dps, sched, cid, M.synthetic_recoveries(truth, cid)
+
+
+def markers():
+    """Recovery metrics of ensembles at several n against a trial made at n = 4."""
+    cells = [(i, j, k) for i in range(NX) for j in (1, 2, 3) for k in (2, 5, 8)]
+    bm, dps, sched, cid, obs = _trial(cells, periods=4)
+    cid = jnp.asarray(cid)
     keys = jax.random.split(jax.random.key(7), 24)
 
     def vm(sts):  # the shared parcel tables have no replicate axis
@@ -101,21 +110,8 @@ def fit():
     """Fit n to a trial made at n = 4 (every block of k >= 1 marked, six periods)."""
     from jaxcave.flow import _marker_fit as F
 
-    nx, ny, nz = 9, 5, 12
-    bm = flow.BlockModel(np.zeros((nx, ny, nz), int), 2000.0, 0.3, cell_size=1.0)
-    dps = flow.Drawpoints(["a", "b"], [(2, 2, 0), (6, 2, 0)])
-    sched = np.full((6, 2), 60.0)
-    cells = [(i, j, k) for i in range(nx) for j in range(ny) for k in range(1, nz)]
-    cid = np.array([(i * ny + j) * nz + k for i, j, k in cells])
-    truth, _ = flow.simulate(
-        bm,
-        dps,
-        sched,
-        flow.FlowParams(4.0, order="sequential"),
-        key=jax.random.key(100),
-        progress=False,
-    )
-    obs = M.synthetic_recoveries(truth, cid)
+    cells = [(i, j, k) for i in range(NX) for j in range(NY) for k in range(1, NZ)]
+    bm, dps, sched, cid, obs = _trial(cells, periods=6)
     keys = jax.random.split(jax.random.key(7), 64)
     f = F.fit_recoveries(bm, dps, sched, cid, obs, keys=keys, n0=2.0)
     return [

@@ -3,62 +3,21 @@ catch it) is refused on --resume with one line naming the file and the leaf:
 NaN or inf in the history's d50 or attribute means at a period that drew, in
 the score, or a trailing axis swapped."""
 
-import hashlib
-import json
-import struct
-
 import numpy as np
 import pytest
 
-from jaxcave import _cli, flow
-from jaxcave.runner._checkpoint import MAGIC, checkpoint_dir
-
-
-def _edit_leaf(path, name, edit):
-    """Change the leaf whose path ends with ``name`` and re-sign the file."""
-    raw = path.read_bytes()
-    n = struct.unpack("<Q", raw[len(MAGIC) : len(MAGIC) + 8])[0]
-    h = json.loads(raw[len(MAGIC) + 8 : len(MAGIC) + 8 + n])
-    off, leaves = len(MAGIC) + 8 + n, []
-    for s in h["leaves"]:
-        dt = np.dtype(s["dtype"])
-        k = int(np.prod(s["shape"])) * dt.itemsize
-        leaves.append(
-            np.frombuffer(raw, dt, k // dt.itemsize, off).reshape(s["shape"]).copy()
-        )
-        off += k
-    hits = [i for i, s in enumerate(h["leaves"]) if s["path"].endswith(name)]
-    assert len(hits) == 1, [s["path"] for s in h["leaves"]]
-    (i,) = hits
-    leaves[i] = edit(leaves[i], h["leaves"][i])
-    blob = json.dumps(h).encode()
-    body = MAGIC + struct.pack("<Q", len(blob)) + blob
-    body += b"".join(np.asarray(x, order="C").tobytes() for x in leaves)
-    path.write_bytes(body + hashlib.sha256(body).digest())
+from jaxcave import flow
 
 
 @pytest.fixture(scope="module")
 def interrupted(tmp_path_factory):
     """The report-only demo, one replicate, interrupted after 2 of 6 periods."""
-    from conftest import copy_quiet_demo
+    from conftest import copy_quiet_demo, interrupt_cli
 
     base = tmp_path_factory.mktemp("ckc")
     toml = copy_quiet_demo(base)
     out = base / "out"
-    real, calls = flow.simulate, []
-
-    def flaky(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    mp = pytest.MonkeyPatch()
-    mp.setattr(flow, "simulate", flaky)
-    try:
-        rc = _cli.main([*_args(toml), "--out", str(out)])
-    finally:
-        mp.undo()
+    rc = interrupt_cli([*_args(toml), "--out", str(out)], flow, "simulate")
     assert rc == 130
     return toml, out
 
@@ -101,19 +60,7 @@ DAMAGE = {
 def test_damaged_flow_checkpoint_is_refused_naming_file_and_leaf(
     interrupted, tmp_path, capsys, damage
 ):
-    import shutil
+    from conftest import assert_damaged_resume_refused
 
     toml, out0 = interrupted
-    out = tmp_path / "out"
-    shutil.copytree(checkpoint_dir(out0), checkpoint_dir(out))
-    f = checkpoint_dir(out) / "checkpoint.jxc"
-    name, edit, what = DAMAGE[damage]
-    _edit_leaf(f, name, edit)
-    capsys.readouterr()
-    rc = _cli.main([*_args(toml), "--out", str(out), "--resume"])
-    err = capsys.readouterr().err
-    lines = [x for x in err.strip().splitlines() if not x.startswith("jaxcave: note")]
-    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
-    assert str(f) in lines[0] and "damaged checkpoint" in lines[0], lines[0]
-    assert what in lines[0], lines[0]
-    assert not out.exists() and f.exists()
+    assert_damaged_resume_refused(_args(toml), out0, tmp_path, capsys, DAMAGE[damage])

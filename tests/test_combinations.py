@@ -38,6 +38,7 @@ import shutil
 import jax
 import numpy as np
 import pytest
+from conftest import coupling_section
 
 from jaxcave import flow, runner
 from jaxcave.runner._checkpoint import Checkpoint, run_identity
@@ -93,46 +94,9 @@ def test_design_covers_every_pair():
         assert {r[i] for r in DEFAULT} == set(FACTORS[name]), name
 
 
-_DENSE_COUPLING = """
-[coupling]
-period_days = 30
-
-[coupling.stress]
-interval = 1
-
-[coupling.fragmentation]
-alpha = 0.002
-beta = 1.0
-ucs = 0.2
-
-[coupling.fragmentation.psd.ore]
-d10 = 0.3
-d50 = "MeanDia"
-
-[coupling.fragmentation.psd.waste]
-d10 = 0.1
-d50 = "MeanDia"
-"""
-_SPARSE_COUPLING = """
-[coupling]
-period_days = 30
-
-[coupling.stress]
-interval = 1
-
-[coupling.fragmentation]
-alpha = 0.002
-beta = 1.0
-ucs = 0.2
-
-[coupling.fragmentation.psd.ORE]
-d10 = 0.2
-d50 = 0.5
-
-[coupling.fragmentation.psd.CAP]
-d10 = 0.3
-d50 = 0.8
-"""
+# the coupled rows: stress every period, fragmentation of each material's PSD
+_DENSE_COUPLING = coupling_section({"ore": (0.3, "MeanDia"), "waste": (0.1, "MeanDia")})
+_SPARSE_COUPLING = coupling_section({"ORE": (0.2, 0.5), "CAP": (0.3, 0.8)})
 
 
 def _scenario(tmp, row):

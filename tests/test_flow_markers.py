@@ -84,13 +84,36 @@ def test_synthetic_mine_metrics_single_out_the_true_n(truth):
     assert good["p_match"].shape == (len(CID),)
 
 
-def test_metrics_of_the_truth_against_itself_are_exact(truth):
-    obs = M.synthetic_recoveries(truth, CID)
-    sim = jax.tree.map(lambda x: np.asarray(x)[None], M.marker_recovery(truth, CID))
+def test_metrics_of_a_hand_built_trial():
+    """Two replicates against three observed markers, every metric worked out by
+    hand: marker 0 observed at drawpoint 1 after 10 t; marker 1 at drawpoint 0
+    after 4 t; marker 2 not recovered."""
+    obs = M._Observed(
+        np.array([True, True, False]),
+        np.array([1, 0, -1]),
+        np.array([10.0, 4.0, np.nan]),
+    )
+    sim = {  # replicate 0: markers 0 and 1 where observed; 1: 0 elsewhere, 2 drawn
+        "recovered": np.array([[True, True, False], [True, False, True]]),
+        "drawpoint": np.array([[1, 0, -1], [0, -1, 1]]),
+        "tonnes": np.array([[13.0, 3.0, np.nan], [9.0, np.nan, 5.0]]),
+    }
     m = M.recovery_metrics(sim, obs)
-    assert m["drawpoint_match_rate"] == 1.0
-    assert m["tonnage_error_mae_t"] == 0.0
-    assert m["recovered_fraction_simulated"] == m["recovered_fraction_observed"]
+    assert m["recovered_fraction_observed"] == pytest.approx(2 / 3)
+    assert m["recovered_fraction_simulated"] == pytest.approx(2 / 3)  # 2/3, 2/3
+    assert m["recovered_fraction_simulated_se"] == 0.0
+    # per replicate, matched / observed recoveries: 2/2 and 0/2
+    assert m["drawpoint_match_rate"] == pytest.approx(0.5)
+    assert m["drawpoint_match_rate_se"] == pytest.approx(
+        np.std([1, 0], ddof=1) / 2**0.5
+    )
+    # the matched pairs: (0, 0) +3 t and (0, 1) -1 t
+    assert m["tonnage_pairs"] == 2
+    assert m["tonnage_error_mae_t"] == pytest.approx(2.0)
+    assert m["tonnage_error_rmse_t"] == pytest.approx(np.sqrt(5.0))
+    assert m["tonnage_error_bias_t"] == pytest.approx(1.0)
+    np.testing.assert_allclose(m["p_match"], [0.5, 0.5, 0.0])
+    np.testing.assert_allclose(m["p_recovered"], [1.0, 0.5, 0.5])
 
 
 # --- readers --------------------------------------------------------------------

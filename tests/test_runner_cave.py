@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import coupling_section
 
 from jaxcave import io, runner
 from jaxcave.runner._scenario import ScenarioError
@@ -211,26 +212,7 @@ def test_cave_run_interrupted_resumes_bit_for_bit(tmp_path, monkeypatch):
     assert not checkpoint_dir(out).exists()
 
 
-_COUPLING = """[coupling]
-period_days = 30
-
-[coupling.stress]
-interval = 1
-
-[coupling.fragmentation]
-alpha = 0.002
-beta = 1.0
-ucs = 0.2
-
-[coupling.fragmentation.psd.ore]
-d10 = 0.3
-d50 = "MeanDia"
-
-[coupling.fragmentation.psd.waste]
-d10 = 0.1
-d50 = "MeanDia"
-
-"""
+_COUPLING = coupling_section({"ore": (0.3, "MeanDia"), "waste": (0.1, "MeanDia")})
 
 
 def test_cave_with_coupling_grows_the_cave_under_stress_and_fragmentation(tmp_path):

@@ -3,16 +3,13 @@ the report of the uninterrupted run; a checkpoint of another run is refused, and
 is a coupled checkpoint whose coupled part (reports, readings, fragmentation
 state) is damaged."""
 
-import hashlib
-import json
 import shutil
-import struct
 
-import numpy as np
 import pytest
+from conftest import assert_damaged_resume_refused, interrupt_cli
 
 from jaxcave import _cli, flow, runner
-from jaxcave.runner._checkpoint import MAGIC, Checkpoint, checkpoint_dir
+from jaxcave.runner._checkpoint import Checkpoint, checkpoint_dir
 
 
 @pytest.fixture
@@ -35,30 +32,20 @@ def test_interrupted_run_resumes_bit_for_bit(
     # interrupt the chunked run in its second chunk (periods 2-3 of 6)
     out = tmp_path / "out"
     name = "simulate" if replicates == 1 else "simulate_ensemble"
-    real = getattr(flow, name)
-    calls = []
-
-    def flaky(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(flow, name, flaky)
-    rc = _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"])
+    args = [*base, "--out", str(out), "--checkpoint-every", "2"]
+    rc = interrupt_cli(args, flow, name)
     assert rc == 130 and not out.exists()
     ck = checkpoint_dir(out)
     meta = _header(out)
     assert meta["periods_done"] == 2 and meta["identity"]["replicates"] == replicates
-    monkeypatch.setattr(flow, name, real)
 
     # another seed may not resume this checkpoint
     rc = _cli.main([*base, "--out", str(out), "--resume", "--seed", "5",
                     "--checkpoint-every", "2"])  # fmt: skip
     assert rc == 2 and not out.exists()
 
-    calls.clear()
-    monkeypatch.setattr(flow, name, _counting(real, calls))
+    calls = []
+    monkeypatch.setattr(flow, name, _counting(getattr(flow, name), calls))
     rc = _cli.main([*base, "--out", str(out), "--resume", "--checkpoint-every", "2"])
     assert rc == 0
     assert len(calls) == 2  # periods 2-3 and 4-5 only: 0-1 came from the checkpoint
@@ -96,20 +83,11 @@ def test_coupled_run_resumes_bit_for_bit(tmp_path, monkeypatch, capsys):
     assert _cli.main([*base, "--out", str(whole)]) == 0
 
     real = coupled.simulate_coupled_ensemble
-    calls = []
-
-    def flaky(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
     out = tmp_path / "out"
-    monkeypatch.setattr(coupled, "simulate_coupled_ensemble", flaky)
-    assert _cli.main([*base, "--out", str(out), "--checkpoint-every", "2"]) == 130
-    monkeypatch.setattr(coupled, "simulate_coupled_ensemble", real)
+    args = [*base, "--out", str(out), "--checkpoint-every", "2"]
+    assert interrupt_cli(args, coupled, "simulate_coupled_ensemble") == 130
     assert _header(out)["periods_done"] == 2
-    calls.clear()
+    calls = []
     monkeypatch.setattr(coupled, "simulate_coupled_ensemble", _counting(real, calls))
     rc = _cli.main([*base, "--out", str(out), "--checkpoint-every", "2", "--resume"])
     assert rc == 0, capsys.readouterr().err
@@ -133,21 +111,8 @@ def coupled_interrupted(tmp_path_factory):
     shutil.copytree(runner.bundled_scenario_path().parent, sc)
     toml = sc / "demo_coupled.toml"
     out = base / "out"
-    real = coupled.simulate_coupled_ensemble
-    calls = []
-
-    def flaky(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    mp = pytest.MonkeyPatch()
-    mp.setattr(coupled, "simulate_coupled_ensemble", flaky)
-    try:
-        rc = _cli.main([*_coupled_args(toml), "--out", str(out)])
-    finally:
-        mp.undo()
+    args = [*_coupled_args(toml), "--out", str(out)]
+    rc = interrupt_cli(args, coupled, "simulate_coupled_ensemble")
     assert rc == 130
     return toml, out
 
@@ -155,27 +120,6 @@ def coupled_interrupted(tmp_path_factory):
 def _coupled_args(toml):
     return ["run", str(toml), "--no-progress", "--workers", "1", "--replicates",
             "1", "--checkpoint-every", "2"]  # fmt: skip
-
-
-def _edit_leaf(path, name, edit):
-    """Change the leaf whose path ends with ``name`` (the header names every
-    leaf) and re-sign the file, so that only the content checks can catch it."""
-    raw = path.read_bytes()
-    n = struct.unpack("<Q", raw[len(MAGIC) : len(MAGIC) + 8])[0]
-    h = json.loads(raw[len(MAGIC) + 8 : len(MAGIC) + 8 + n])
-    off, leaves = len(MAGIC) + 8 + n, []
-    for s in h["leaves"]:
-        dt = np.dtype(s["dtype"])
-        k = int(np.prod(s["shape"])) * dt.itemsize
-        leaves.append(np.frombuffer(raw, dt, k // dt.itemsize, off)
-                      .reshape(s["shape"]).copy())  # fmt: skip
-        off += k
-    (i,) = [i for i, s in enumerate(h["leaves"]) if s["path"].endswith(name)]
-    leaves[i] = edit(leaves[i], h["leaves"][i])
-    blob = json.dumps(h).encode()
-    body = MAGIC + struct.pack("<Q", len(blob)) + blob
-    body += b"".join(np.asarray(x, order="C").tobytes() for x in leaves)
-    path.write_bytes(body + hashlib.sha256(body).digest())
 
 
 def _set(index, value):
@@ -213,19 +157,8 @@ def test_damaged_coupled_checkpoint_is_refused_naming_the_file(
     coupled_interrupted, tmp_path, capsys, damage
 ):
     toml, out0 = coupled_interrupted
-    out = tmp_path / "out"
-    shutil.copytree(checkpoint_dir(out0), checkpoint_dir(out))
-    f = checkpoint_dir(out) / "checkpoint.jxc"
-    name, edit, what = COUPLED_DAMAGE[damage]
-    _edit_leaf(f, name, edit)
-    capsys.readouterr()
-    rc = _cli.main([*_coupled_args(toml), "--out", str(out), "--resume"])
-    err = capsys.readouterr().err
-    lines = [x for x in err.strip().splitlines() if not x.startswith("jaxcave: note")]
-    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
-    assert str(f) in lines[0] and "damaged checkpoint" in lines[0], lines[0]
-    assert what in lines[0], lines[0]
-    assert not out.exists() and f.exists()
+    damage = COUPLED_DAMAGE[damage]
+    assert_damaged_resume_refused(_coupled_args(toml), out0, tmp_path, capsys, damage)
 
 
 def test_intact_coupled_checkpoint_resumes(coupled_interrupted, tmp_path, capsys):

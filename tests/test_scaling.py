@@ -80,13 +80,28 @@ def test_R_rule_on_refinement_measured():
 
 
 def test_scale_coupling_and_validation():
+    """The scaled coupling keeps what the rules promise, checked through other
+    functions than the rules themselves: E and every E_min value keep the
+    transmission length in units of the column (the mine column is 200 times the
+    model's), R's rule composes (two refinements = one) and is the identity at the
+    same cell, the mine's R is the refined model's, and the E_min knots move with
+    the geometry."""
     from jaxcave import scenarios as sc
 
     c = sc.physical_model_coupling()
     m = S.scale_coupling(c, 0.02, 2.0, 200.0)
     np.testing.assert_allclose(m.E_min.knots_x, 200 * np.asarray(c.E_min.knots_x))
-    assert float(m.E) == pytest.approx(float(S.scale_E(c.E, 0.02, 2.0, 200.0)))
-    assert float(m.R) == pytest.approx(float(c.R) ** 0.5**0.5)
+    for lab, mine in [(c.E, m.E), *zip(c.E_min.values, m.E_min.values, strict=True)]:
+        L_lab = float(S.transmission_length(lab, 0.02))
+        assert float(S.transmission_length(mine, 2.0)) == pytest.approx(200 * L_lab)
+    R = float(c.R)
+    two = S.scale_R(S.scale_R(R, 0.02, 0.01), 0.01, 0.005)
+    assert float(two) == pytest.approx(float(S.scale_R(R, 0.02, 0.005)), rel=1e-12)
+    assert float(S.scale_R(R, 0.02, 0.02)) == pytest.approx(R, rel=1e-15)
+    # similarity: 2 m cells in a column 200 times larger are the model's column on
+    # 1 cm cells (2 / 200 m), the refinement test_R_rule_on_refinement_measured
+    # measures
+    assert float(m.R) == pytest.approx(float(S.scale_R(R, 0.02, 0.01)), rel=1e-12)
     with pytest.raises(ValueError, match="cell_to_m"):
         S.scale_E(0.9, 0.02, 0.0)
 
