@@ -1032,12 +1032,16 @@ def _run_periods(step, st, cv, sched, shapes, progress, initial, axis) -> CaveRu
 
     dt = st.parcel_density.dtype
     recs, crecs = [], []
+    # periods past the surveyed shapes cave to an empty mask (no cell is added:
+    # the same result as no mask), so every period of a run with shapes has the
+    # same arguments and the period step compiles once, not twice
+    empty = None if shapes is None else jnp.zeros(shapes.shape[1:], shapes.dtype)
     for p in tqdm(
         range(sched.shape[0]),
         desc="cave periods",
         disable=None if progress is None else not progress,
     ):
-        mask = None if shapes is None or p >= shapes.shape[0] else shapes[p]
+        mask = empty if shapes is None or p >= shapes.shape[0] else shapes[p]
         st, cv, rec, crec = step(st, cv, mask, jnp.asarray(sched[p], dt))
         recs.append(rec)
         crecs.append(crec)

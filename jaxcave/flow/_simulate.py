@@ -164,8 +164,9 @@ def simulate(
         state = init_state(
             block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
         )
-    else:
-        state = _fit_log(state, block_model, sched, batched=False)
+    else:  # the caller's state is left intact: its own buffers are copied once,
+        # so every period runs the one donated step (one compilation, not two)
+        state = _own_copy(_fit_log(state, block_model, sched, batched=False))
     dt = state.parcel_density.dtype
     records = []
     bar = tqdm(
@@ -173,16 +174,18 @@ def simulate(
         desc="flow periods",
         disable=None if progress is None else not progress,
     )
-    own = fresh
     for p in bar:
         t = jnp.asarray(sched[p], dt)
-        if own:
-            state, rec = _step_donated(state, t, params, key, backend)
-        else:  # the caller's state: leave it intact
-            state, rec = _run_period_jit(state, t, params, key=key, backend=backend)
-        own = True
+        state, rec = _step_donated(state, t, params, key, backend)
         records.append(rec)
     return state, _stack(records)
+
+
+def _own_copy(state: FlowState) -> FlowState:
+    """``state`` with fresh copies of the buffers a donated step consumes (the
+    parts :func:`_split` gives it), so a caller's arrays are never donated."""
+    mine, kept = _split(state)
+    return eqx.combine(jax.tree.map(jnp.copy, mine), kept)
 
 
 def simulate_ensemble(
@@ -257,6 +260,8 @@ def simulate_ensemble(
             states = _map_batched(lambda x: pad_batch(x, R_pad)[0], states)
     if step is not _run_period_vmap:
         states = step.place(states)
+    elif not own:  # the caller's states: copied once, then every period donates
+        states = _own_copy(states)
     dt = states.parcel_density.dtype
     records = []
     for p in tqdm(
@@ -265,11 +270,10 @@ def simulate_ensemble(
         disable=None if progress is None else not progress,
     ):
         t = jnp.asarray(sched[p], dt)
-        if own and step is _run_period_vmap:
+        if step is _run_period_vmap:
             states, rec = _step_donated(states, t, params, keys, backend, True)
         else:
             states, rec = step(states, t, params, keys, backend)
-        own = True
         records.append(rec)
     history = jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *records)
     if R_pad != R:

@@ -467,9 +467,9 @@ def simulate_cave_scenario(
 
     def step(carry, start, stop):
         states, caves, history, cave_history = carry
-        part = None
-        if shapes is not None and start < shapes.shape[0]:
-            part = shapes[start:stop]
+        # the chunk's surveyed shapes; past the last survey an empty stack (not
+        # None), so every chunk runs the same compiled period step
+        part = None if shapes is None else shapes[start:stop]
         kw = dict(shapes=part, solid=ci.solid, progress=progress, backend=backend)
         if R == 1:
             one = jax.tree.map(lambda x: x[0], (states, caves))
