@@ -38,6 +38,7 @@ from ._coupling_spec import coupling_note
 from ._draw_control import draw_control_note
 from ._draw_control_report import REPORT as DRAW_CONTROL_REPORT, write_draw_control
 from ._grade_tonnage import GRADE_TONNAGE, grade_tonnage_columns
+from ._recovery import footprint_json
 from ._report import (
     CSV_FLOATS,
     drawpoint_summary,
@@ -168,20 +169,6 @@ def write_outputs(
     files = []
     R = result.replicates
     frag = result.frag_report
-    cols = report_columns(inp, result.history, replicate_column=R > 1, frag=frag)
-    if R == 1:
-        with folder.writing(REPORT) as p:
-            files.append(write_csv(p, cols))
-    else:
-        with folder.writing(REPLICATE_REPORT) as p:
-            files.append(write_csv(p, cols))
-        ens = ensemble_report_columns(inp, result.history, sc.percentiles, frag=frag)
-        with folder.writing(REPORT) as p:
-            files.append(write_csv(p, ens))
-    if inp.draw_control is not None:
-        with folder.writing(DRAW_CONTROL_REPORT):
-            files += write_draw_control(result, stage)
-        notes.append(draw_control_note(inp))
     summ = drawpoint_summary(
         inp,
         result.states,
@@ -189,6 +176,25 @@ def write_outputs(
         sc.percentiles,
         caved_period=None if result.cave is None else result.cave["caved_periods"],
     )
+    rec = summ.recovery
+    cols = report_columns(
+        inp, result.history, replicate_column=R > 1, frag=frag, recovery=rec
+    )
+    if R == 1:
+        with folder.writing(REPORT) as p:
+            files.append(write_csv(p, cols))
+    else:
+        with folder.writing(REPLICATE_REPORT) as p:
+            files.append(write_csv(p, cols))
+        ens = ensemble_report_columns(
+            inp, result.history, sc.percentiles, frag=frag, recovery=rec
+        )
+        with folder.writing(REPORT) as p:
+            files.append(write_csv(p, ens))
+    if inp.draw_control is not None:
+        with folder.writing(DRAW_CONTROL_REPORT):
+            files += write_draw_control(result, stage)
+        notes.append(draw_control_note(inp))
     with folder.writing(DRAWPOINT_SUMMARY) as p:
         files.append(write_csv(p, summ.columns))
     if inp.grade_names:
@@ -296,6 +302,7 @@ def write_outputs(
         "backend": result.backend,
         "block_model_read": None if inp.sparse is None else inp.sparse.counts,
         "drawpoint_summary": summ.definition,
+        "recovery": footprint_json(rec, inp.periods, sc.percentiles),
         "csv_floats": CSV_FLOATS,
         "replicates": R,
         "seed": result.seed,

@@ -42,6 +42,12 @@ from .. import flow
 from ..flow import PeriodRecord
 from ._draw_column import DrawColumns, run_draw_columns
 from ._inputs import FlowInputs
+from ._recovery import (
+    Recovery,
+    definition as recovery_definition,
+    recovery,
+    recovery_columns,
+)
 from ._sparse import known_name
 from ._waste_grades import waste_grade_note
 
@@ -85,6 +91,18 @@ def _quantities(
             q[k] = np.asarray(frag[k], float)
     q.update(_grades(inputs, hist, t))
     q["owed_t"] = np.asarray(hist.owed, float)
+    return q
+
+
+def _with_recovery(inputs, hist, frag, rec: Recovery | None) -> dict:
+    """:func:`_quantities` and, with ``rec``, the recovery columns after the
+    grades (before ``owed_t``)."""
+    q = _quantities(inputs, hist, frag)
+    if rec is None:
+        return q
+    owed = q.pop("owed_t")
+    q.update(recovery_columns(rec, inputs.grade_names))
+    q["owed_t"] = owed
     return q
 
 
@@ -134,13 +152,15 @@ def report_columns(
     *,
     replicate_column: bool = False,
     frag: dict | None = None,
+    recovery: Recovery | None = None,
 ) -> dict[str, Sequence]:
     """The per-run report as CSV columns, rows ordered (replicate,) period,
     drawpoint. ``hist`` is batched over replicates (leading axis R); ``frag`` is
-    the BCCM report of a coupled run, arrays ``(R, P, D)`` (or None)."""
+    the BCCM report of a coupled run, arrays ``(R, P, D)`` (or None);
+    ``recovery`` (:attr:`DrawpointSummary.recovery`) adds the recovery columns."""
     R = np.shape(hist.tonnes)[0]
     cols = _keys(inputs, R if replicate_column else None)
-    for name, v in _quantities(inputs, hist, frag).items():
+    for name, v in _with_recovery(inputs, hist, frag, recovery).items():
         cols[name] = v.reshape(-1)
     cols["exhausted"] = np.asarray(hist.exhausted).reshape(-1).astype(int)
     return cols
@@ -152,11 +172,12 @@ def ensemble_report_columns(
     percentiles: Sequence[float],
     *,
     frag: dict | None = None,
+    recovery: Recovery | None = None,
 ) -> dict[str, Sequence]:
     """Mean and percentiles over replicates of every quantity, one row per period
-    and drawpoint (``frag``: as :func:`report_columns`)."""
+    and drawpoint (``frag``, ``recovery``: as :func:`report_columns`)."""
     cols = _keys(inputs, None)
-    for name, v in _quantities(inputs, hist, frag).items():
+    for name, v in _with_recovery(inputs, hist, frag, recovery).items():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN: none drawn
             cols[f"{name}_mean"] = np.nanmean(v, axis=0).reshape(-1)
@@ -184,13 +205,17 @@ class DrawpointSummary:
         draw_columns: the tributary areas and draw columns
             (:class:`jaxcave.runner._draw_column.DrawColumns`), the same the
             draw-control rule uses.
-        definition: the draw column, HOD and units, JSON-ready (``summary.json``).
+        definition: the draw column, HOD, recovery and units, JSON-ready
+            (``summary.json``).
+        recovery: ore and metal recovery per drawpoint and period and over the
+            footprint (:class:`jaxcave.runner._recovery.Recovery`).
     """
 
     columns: dict
     per_replicate: dict
     draw_columns: DrawColumns
     definition: dict
+    recovery: Recovery | None = None
 
     @property
     def column_t(self) -> np.ndarray:
@@ -301,6 +326,9 @@ def drawpoint_summary(
     if inputs.draw_control is not None:  # the planner's schedule, before the rule
         cols["requested_t"] = inputs.draw_control["requested_t"].sum(axis=0)
     cols["scheduled_t"] = inputs.schedule.sum(axis=0)
+    rec = recovery(inputs, states, hist, dc, caved_period=caved_period)
+    q.update(_recovery_totals(rec, inputs.grade_names))
+    cols.update(_column_contents(rec, inputs.grade_names))
     for name, v in q.items():
         if R == 1:
             cols[name] = v[0]
@@ -319,7 +347,9 @@ def drawpoint_summary(
         ),
         "scheduled_t": "tonnes the simulator was asked (with [draw_control]: the "
         "rule's; requested_t: the schedule's)",
-        "units": "tonnes t, lengths m, areas m^2, dilution and HOD % in % (0-100)",
+        **recovery_definition(rec.metal_units),
+        "units": "tonnes t, lengths m, areas m^2, dilution, HOD % and recovery in "
+        "% (0-100); metal: metal_units",
     }
     if caved_period is not None:
         definition["draw_column_cave"] = (
@@ -336,7 +366,27 @@ def drawpoint_summary(
         per["column_t_by_period"] = np.asarray(col_p)
         per["column_height_m_by_period"] = np.asarray(h_p, float)
         per["cave_back_m_by_period"] = np.asarray(back_p, float)
-    return DrawpointSummary(cols, per, dc, definition)
+    per.update({f"{k}_by_period": v for k, v in rec.by_period.items()})
+    return DrawpointSummary(cols, per, dc, definition, rec)
+
+
+def _recovery_totals(rec: Recovery, grades) -> dict:
+    """The recovery over the run per replicate and drawpoint ``(R, D)``."""
+    keys = ["ore_drawn_t", "ore_recovery_pct"]
+    for g in grades:
+        keys += [f"{g}_metal_drawn", f"{g}_metal_recovery_pct"]
+    return {k: rec.by_period[k][:, -1] for k in keys}
+
+
+def _column_contents(rec: Recovery, grades) -> dict:
+    """The draw column's in-situ ore and metal at the end of the run (replicate
+    mean: a [cave] run's column differs between replicates) ``(D,)``."""
+    keys = ["column_ore_t"]
+    for g in grades:
+        keys.append(f"{g}_column_metal")
+        if f"{g}_column_unknown_t" in rec.by_period:
+            keys.append(f"{g}_column_unknown_t")
+    return {k: rec.by_period[k][:, -1].mean(axis=0) for k in keys}
 
 
 def cave_columns(inputs: FlowInputs, caved_period, P: int):
