@@ -200,8 +200,8 @@ def _check_sparse(res, out, caved_of):
     owner = runner._draw_column.run_draw_columns(inp).owner  # drawbell areas
     log = flow.extraction_log(flow.replicate(res.states, 0))
     rep = _rows(out / "drawpoint_report.csv")
-    got = {k: _col(rep, k).reshape(P, D) for k in
-           ("ore_recovery_pct", "CU_PCT_metal_recovery_pct", "AU_GT_metal_recovery_pct")}  # fmt: skip
+    keys = ("ore_recovery_pct", "CU_PCT_metal_recovery_pct", "AU_GT_metal_recovery_pct")
+    got = {k: _col(rep, k).reshape(P, D) for k in keys}
     js = json.loads((out / "summary.json").read_text())["recovery"]
     assert js["metal_units"] == {"CU_PCT": "t", "AU_GT": "g"}
     col_ore = []
