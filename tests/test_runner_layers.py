@@ -36,6 +36,7 @@ LAYERS = (
     (
         "report",
         (
+            "_recovery",
             "_report",
             "_figures",
             "_cave_report",

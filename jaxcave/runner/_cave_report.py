@@ -128,7 +128,8 @@ def _figures(result, folder: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
+
+    from .._plot_style import coordinate_ticks, legend_outside
 
     inp = result.inputs
     cv = result.cave
@@ -156,19 +157,27 @@ def _figures(result, folder: Path) -> list[Path]:
             baseline=None,
             color=c,
             lw=2,
-            label=f"cave back, {inp.periods[p]}",
+            label=f"end of period {inp.periods[p]}",
         )
         ax.stairs(z0 + muck[p, :, j], xe, baseline=None, color=c, lw=1, ls="--")
     y = t.origin_m[1] + j * h
+    from matplotlib.lines import Line2D
+
+    ax.add_line(Line2D([], [], color="0.3", lw=2, label="cave back (solid)"))
+    ax.add_line(Line2D([], [], color="0.3", lw=1, ls="--",
+                       label="top of the broken rock (dashed)"))  # fmt: skip
+    R = cv["cave_back_m"].shape[0]
     ax.set_title(
-        f"{inp.scenario.name}: cave back (solid) and top of the broken column "
-        f"(dashed) per period\nsection at Northing {y:g} m; replicate mean",
+        f"{inp.scenario.name}\ncave back and top of the broken rock at the end of "
+        f"each period; section at Northing {y:g} m"
+        + ("" if R == 1 else f"; mean of {R} replicates"),
         fontsize=9,
     )
     ax.set_xlabel("Easting (m)")
     ax.set_ylabel("Elevation (m)")
     ax.set_ylim(z0, z0 + inp.block_model.shape[2] * h)
-    ax.legend(fontsize=7, loc="best")
+    coordinate_ticks(ax)
+    legend_outside(ax, fontsize=7)
     out.append(folder / "cave_back.png")
     fig.savefig(out[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
@@ -192,14 +201,17 @@ def _figures(result, folder: Path) -> list[Path]:
                 extent=ext,
                 origin="lower",
             )
-        a.set_title(f"period {inp.periods[p]}", fontsize=9)
+        a.set_title(f"end of period {inp.periods[p]}", fontsize=9)
         a.set_xlabel("Easting (m)")
-        a.xaxis.set_major_locator(MaxNLocator(4))
+        coordinate_ticks(a)
+        if a is not axes[0][0]:
+            a.tick_params(labelleft=False)
     axes[0][0].set_ylabel("Northing (m)")
     fig.colorbar(im, ax=axes[0].tolist(), label="air gap (m)")
     fig.suptitle(
-        f"{inp.scenario.name}: air gap per period (replicate mean; cyan: "
-        f"warning at {warn:g} m; blank: no cave back)",
+        f"{inp.scenario.name}\nair gap between the broken rock and the cave back "
+        f"at the end of each period (mean of replicates; cyan line: the "
+        f"{warn:g} m warning; white: no cave back)",
         fontsize=9,
     )
     out.append(folder / "air_gap.png")

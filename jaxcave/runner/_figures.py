@@ -20,6 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from .. import flow
+from .._plot_style import (
+    coordinate_ticks,
+    drawpoint_styles,
+    legend_outside,
+    period_ticks,
+)
 from ._inputs import FlowInputs
 from ._sparse import known_name
 
@@ -70,9 +76,7 @@ def _show(ax, inputs, field, j, k, view, **kw):
     im = ax.imshow(img, origin="lower", extent=ext, interpolation="nearest", **kw)
     ax.set_xlabel(_names(inputs)[0])
     ax.set_ylabel(yl)
-    from matplotlib.ticker import MaxNLocator  # matplotlib: only when drawing
-
-    ax.xaxis.set_major_locator(MaxNLocator(5))
+    coordinate_ticks(ax)  # mine coordinates in full, never colliding
     return im
 
 
@@ -136,9 +140,10 @@ def _footprint_outlines(ax, inputs):
     ax.legend(
         handles=[
             Line2D([], [], marker="^", color="k", ls="", label="drawpoint"),
-            Rectangle((0, 0), 1, 1, fill=False, ec="k", label="footprint cells"),
+            Rectangle((0, 0), 1, 1, fill=False, ec="k",
+                      label="cells each drawpoint draws from"),
         ],
-        fontsize=7, loc="upper right",
+        fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.2), ncol=2,
     )  # fmt: skip
 
 
@@ -198,7 +203,8 @@ def _write_figures(
         if fig.get_layout_engine() is None:  # constrained layouts lay out alone
             fig.tight_layout()
         p = out / name
-        fig.savefig(p, dpi=110)
+        # tight: titles and the legends placed outside the axes are kept whole
+        fig.savefig(p, dpi=110, bbox_inches="tight")
         plt.close(fig)
         paths.append(p)
 
@@ -208,7 +214,7 @@ def _write_figures(
     before, after = material_codes(inputs, fields, states)
     _material_plot(
         ax, inputs, before, j, k0, "plan",
-        "drawpoint layout and footprints on the material",
+        "drawpoints and the cells they draw from,\non the material of their level",
     )  # fmt: skip
     _footprint_outlines(ax, inputs)
     for r in inputs.records:
@@ -235,37 +241,23 @@ def _write_figures(
     save(fig, "marker_origin.png")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-    what = "fraction of replicates" if R > 1 else "in zone"
+    what = f"share of the {R} replicates" if R > 1 else "1: yes, 0: no"
     for row, (key, name) in enumerate(
         [
-            ("extraction_zone", "extraction zone (IEZ)"),
-            ("movement_zone", "movement zone (IMZ)"),
+            ("extraction_zone", "rock that was drawn (extraction zone)"),
+            ("movement_zone", "rock that moved (movement zone)"),
         ]
     ):
         for col, view in enumerate(("section", "plan")):
             im = _show(
                 axes[row, col], inputs, fields[key], j, k, view,
-                title=f"{name}: {what}", cmap="magma", vmin=0, vmax=1,
+                title=f"{name}, where it lay before the draw", cmap="magma",
+                vmin=0, vmax=1,
             )  # fmt: skip
             fig.colorbar(im, ax=axes[row, col], shrink=0.8, label=what)
     save(fig, "zones.png")
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    ct, cd = bands["cum_tonnes"], bands["cum_dilution_pct"]
-    qlo, qhi = bands["percentiles"][0], bands["percentiles"][-1]
-    for d, name in enumerate(inputs.drawpoints.names):
-        x = np.nanmedian(ct[:, :, d], axis=0)
-        y = np.nanmedian(cd[:, :, d], axis=0)
-        ax.plot(x, y, "-o", ms=3, color=f"C{d % 10}", label=name)
-        if R > 1:
-            lo = np.nanpercentile(cd[:, :, d], qlo, axis=0)
-            hi = np.nanpercentile(cd[:, :, d], qhi, axis=0)
-            ax.fill_between(x, lo, hi, color=f"C{d % 10}", alpha=0.2)
-    band = f"; bands p{qlo:g}-p{qhi:g} of {R} replicates" if R > 1 else ""
-    ax.set_title(f"cumulative dilution per drawpoint{band}", fontsize=9)
-    ax.set_xlabel("cumulative tonnes drawn (t)")
-    ax.set_ylabel("cumulative dilution (%)")
-    ax.legend(fontsize=8)
+    fig = _dilution_curves(plt, inputs, bands)
     save(fig, "dilution.png")
 
     if history is not None:
@@ -275,6 +267,9 @@ def _write_figures(
     if states is not None and inputs.grade_names:
         fig = _grade_tonnage(plt, inputs, states)
         save(fig, "grade_tonnage.png")
+    if summary is not None and summary.recovery is not None:
+        fig = _recovery_curves(plt, inputs, summary, bands["percentiles"])
+        save(fig, "recovery.png")
     if summary is not None:
         fig = _hod_maps(plt, inputs, summary)
         save(fig, "hod_map.png")
@@ -284,6 +279,96 @@ def _write_figures(
     if "sigma_v_MPa" in fields:
         _stress_figures(inputs, fields, probes, j, k, R, plt, save)
     return paths
+
+
+def _diluent_words(inputs) -> str:
+    """The diluent materials in words ("waste", "cap and waste")."""
+    names = [str(inputs.material_labels[i]) for i in inputs.diluent_ids]
+    return " and ".join(names) if names else "diluent"
+
+
+def _dilution_curves(plt, inputs, bands):
+    """Cumulative dilution against cumulative tonnes, per drawpoint (median over
+    replicates, the outer percentiles as a band for highlighted drawpoints)."""
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    ct, cd = bands["cum_tonnes"], bands["cum_dilution_pct"]
+    R = ct.shape[0]
+    qlo, qhi = bands["percentiles"][0], bands["percentiles"][-1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        final = np.nanmedian(cd[:, -1, :], axis=0)
+    styles = drawpoint_styles(inputs.drawpoints.names, final)
+    for d, st in enumerate(styles):
+        x = np.nanmedian(ct[:, :, d], axis=0)
+        y = np.nanmedian(cd[:, :, d], axis=0)
+        ax.plot(x, y, "-o" if st["highlighted"] else "-", ms=3, color=st["color"],
+                lw=st["lw"], alpha=st["alpha"], zorder=st["zorder"],
+                label=st["label"])  # fmt: skip
+        if R > 1 and st["highlighted"]:
+            lo = np.nanpercentile(cd[:, :, d], qlo, axis=0)
+            hi = np.nanpercentile(cd[:, :, d], qhi, axis=0)
+            ax.fill_between(x, lo, hi, color=st["color"], alpha=0.15, lw=0)
+    band = f"\nmedian of {R} replicates; shaded: p{qlo:g} to p{qhi:g}" if R > 1 else ""
+    ax.set_title(
+        f"dilution: share of {_diluent_words(inputs)} in everything each drawpoint "
+        f"has drawn{band}",
+        fontsize=9,
+    )
+    ax.set_xlabel("tonnes drawn by the drawpoint (t)")
+    ax.set_ylabel(f"cumulative dilution (% {_diluent_words(inputs)})")
+    ax.set_ylim(bottom=0)
+    legend_outside(ax, title="drawpoint")
+    return fig
+
+
+def _recovery_curves(plt, inputs, summary, percentiles):
+    """Ore recovery and each grade's metal recovery at the end of each period:
+    per drawpoint (median over replicates) and over the footprint (with the
+    outer percentiles as a band)."""
+    rec = summary.recovery
+    by, foot = rec.by_period, rec.footprint
+    keys = [("ore_recovery_pct", "ore recovery")] + [
+        (f"{g}_metal_recovery_pct", f"{g} metal recovery") for g in inputs.grade_names
+    ]
+    n = len(keys)
+    fig, axes = plt.subplots(1, n, figsize=(5.2 * n + 1.8, 4.2), squeeze=False)
+    R, P, _ = by["ore_recovery_pct"].shape
+    x = np.arange(1, P + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        final = np.nanmedian(by["ore_recovery_pct"][:, -1, :], axis=0)
+    styles = drawpoint_styles(inputs.drawpoints.names, final)
+    qlo, qhi = percentiles[0], percentiles[-1]
+    for ax, (k, what) in zip(axes[0], keys, strict=True):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(by[k], axis=0)  # (P, D)
+            f = foot[k]  # (R, P)
+            fm = np.nanmedian(f, axis=0)
+        for d, st in enumerate(styles):
+            ax.plot(x, med[:, d], "-", color=st["color"], lw=st["lw"],
+                    alpha=st["alpha"], zorder=st["zorder"],
+                    label=st["label"])  # fmt: skip
+        if R > 1:
+            lo, hi = np.nanpercentile(f, qlo, axis=0), np.nanpercentile(f, qhi, axis=0)
+            ax.fill_between(x, lo, hi, color="k", alpha=0.15, lw=0,
+                            label=f"footprint p{qlo:g} to p{qhi:g}")  # fmt: skip
+        ax.plot(x, fm, "k-o", lw=2.2, ms=3, zorder=4, label="whole footprint")
+        ax.set_title(what, fontsize=9)
+        ax.set_xlabel("end of period")
+        ax.set_ylabel(f"{what} (%)")
+        period_ticks(ax, x, inputs.periods)
+        ax.set_ylim(bottom=0)
+    legend_outside(axes[0, -1], title="drawpoint")
+    rep = "" if R == 1 else f"; drawpoints: median of {R} replicates"
+    cave = "" if inputs.scenario.cave is None else "; the columns grow with the cave"
+    fig.suptitle(
+        "recovery: drawn so far, % of what lay in situ in the draw columns"
+        f"{rep}{cave}\n(a drawpoint can pass 100 % by drawing ore from its "
+        "neighbours' columns; the whole footprint cannot)",
+        fontsize=9,
+    )
+    return fig
 
 
 def _origin_plot(fig, axes, inputs, fields, after, j, k, R):
@@ -346,7 +431,7 @@ def _drawn_vs_scheduled(ax, inputs, history, percentiles):
         ax.bar(xd, mean, w, yerr=err, color="C0", label=label, capsize=2)
     else:
         ax.bar(xd, mean, w, color="C0", label="drawn")
-    ax.set_xticks(x, _period_labels(inputs), rotation=0 if P <= 12 else 90)
+    period_ticks(ax, x, _period_labels(inputs))
     ax.set_xlabel("period (as in the schedule)")
     ax.set_ylabel("tonnes, all drawpoints (t)")
     short = asked - mean
@@ -372,7 +457,7 @@ def _grade_tonnage(plt, inputs, states):
     names = tuple(inputs.block_model.attributes)
     attrs = np.asarray(st.parcel_attributes)
     G = len(inputs.grade_names)
-    fig, axes = plt.subplots(1, G, figsize=(6.5 * G, 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, G, figsize=(7.0 * G, 5.2), squeeze=False)
     R = np.shape(states.grid)[0]
     for ax, g in zip(axes[0], inputs.grade_names, strict=True):
         grade = attrs[names.index(g)][log["marker"]]
@@ -385,26 +470,49 @@ def _grade_tonnage(plt, inputs, states):
             ax.text(0.5, 0.5, f"{g}: nothing of known grade drawn", ha="center")
             continue
         cut = np.linspace(grade.min(), grade.max(), 60)
-        for d, name in enumerate(inputs.drawpoints.names):
+        drawn = np.bincount(dp, weights=t, minlength=len(inputs.drawpoints))
+        styles = drawpoint_styles(inputs.drawpoints.names, drawn)
+        for d, st in enumerate(styles):
             sel = dp == d
             above = [(t[sel] * (grade[sel] >= c)).sum() for c in cut]
-            ax.plot(cut, above, "-", lw=1, color=f"C{d % 10}", label=name)
+            ax.plot(cut, above, "-", lw=min(st["lw"], 1.2), color=st["color"],
+                    alpha=st["alpha"], zorder=st["zorder"],
+                    label=st["label"])  # fmt: skip
         mine = np.array([(t * (grade >= c)).sum() for c in cut])
-        ax.plot(cut, mine, "k-", lw=2, label="mine")
-        ax.set_xlabel(f"cut-off {g}")
+        ax.plot(cut, mine, "k-", lw=2, label="all drawpoints")
+        unit = _unit_words(g)
+        ax.set_xlabel(f"cut-off grade {g}{unit}")
         ax.set_ylabel("tonnes drawn at or above the cut-off (t)")
+        ax.set_ylim(bottom=0)
         ax2 = ax.twinx()
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.array([(t * grade)[grade >= c].sum() for c in cut]) / mine
-        ax2.plot(cut, mean, "k--", lw=1.5, label=f"mine: mean {g} above cut-off")
-        ax2.set_ylabel(f"mean {g} of the tonnes above the cut-off")
-        rep = "" if R == 1 else ", replicate 0"
-        unk = "" if g not in inputs.grade_gaps else "; cells of unknown grade left out"
-        ax.set_title(f"grade-tonnage of the material drawn ({g}{rep}{unk})", fontsize=9)
+        lab = f"all drawpoints: mean {g} above the cut-off (right axis)"
+        ax2.plot(cut, mean, "k--", lw=1.5, label=lab)
+        ax2.set_ylabel(f"mean grade above the cut-off, {g}{unit}")
+        rep = "" if R == 1 else " (replicate 0)"
+        unk = "" if g not in inputs.grade_gaps else "\ncells of unknown grade left out"
+        ax.set_title(f"grade-tonnage curve of the material drawn{rep}{unk}", fontsize=9)
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower left")
+        # outside, under the axes (the right of the axes holds the mean grade's)
+        order = sorted(range(len(l1)), key=lambda i: l1[i].startswith("other "))
+        ax.legend([h1[i] for i in order] + h2, [l1[i] for i in order] + l2,
+                  fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14),
+                  ncol=3)  # fmt: skip
     return fig
+
+
+def _unit_words(grade: str) -> str:
+    """`` (%)``, `` (g/t)``, `` (ppm)`` from a grade's name, else nothing."""
+    low = grade.lower()
+    if low.endswith(("_pct", "pct", "_percent")):
+        return " (%)"
+    if low.endswith(("_gt", "_gpt", "_g_t", "gpt")):
+        return " (g/t)"
+    if low.endswith("ppm"):
+        return " (ppm)"
+    return ""
 
 
 def _footprint_image(inputs, values, owner=None) -> np.ndarray:
@@ -437,9 +545,7 @@ def _plan_values(ax, inputs, values, cmap, vmin, vmax, fmt, owner=None):
                     textcoords="offset points", fontsize=6)  # fmt: skip
     ax.set_xlabel(_names(inputs)[0])
     ax.set_ylabel(_names(inputs)[1])
-    from matplotlib.ticker import MaxNLocator  # matplotlib: only when drawing
-
-    ax.xaxis.set_major_locator(MaxNLocator(5))
+    coordinate_ticks(ax)
     del t
     return im
 
@@ -464,13 +570,22 @@ def _hod_maps(plt, inputs, summary):
         im = _plan_values(ax, inputs, hod[p], "YlOrRd", 0.0, top, "{:.1f} m",
                           owner=summary.draw_columns.owner)  # fmt: skip
         ax.set_title(f"end of period {inputs.periods[p]}", fontsize=8)
+    for n, ax in enumerate(axes.flat):
+        if n % ncol:  # the coordinates are labelled once per row
+            ax.set_ylabel("")
+            ax.tick_params(labelleft=False)
+        if n + ncol < show.size:  # and once per column
+            ax.set_xlabel("")
+            ax.tick_params(labelbottom=False)
     for ax in list(axes.flat)[show.size :]:
         ax.set_axis_off()
     R = summary.per_replicate["hod_m_by_period"].shape[0]
     fig.suptitle(
-        "height of draw (HOD, m: tonnes drawn / tonnes per m of the tributary area"
+        "height of draw at the end of each period (m: tonnes drawn / tonnes per "
+        "metre of the drawpoint's area"
         + ("" if R == 1 else f"; mean of {R} replicates")
-        + "); coloured: each drawpoint's tributary area; grey: none",
+        + ")\neach drawpoint's area coloured by its height of draw; light grey: "
+        "no drawpoint's area",
         fontsize=9,
     )
     fig.colorbar(im, ax=axes, shrink=0.8, label="HOD (m)")
@@ -487,10 +602,11 @@ def _dilution_entry_map(ax, inputs, summary):
     im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %",
                       owner=summary.draw_columns.owner)  # fmt: skip
     ax.set_title(
-        "dilution entry (% of the draw column drawn when diluent first reports"
-        + ("" if R == 1 else f"; mean of the {R} replicates where it did")
-        + ")\ncoloured: each drawpoint's tributary area; '-': no diluent drawn "
-        "yet; grey: none",
+        f"dilution entry: % of the draw column drawn when {_diluent_words(inputs)} "
+        "first reports"
+        + ("" if R == 1 else f"\n(mean of the {R} replicates where it did)")
+        + "\neach drawpoint's area coloured; '-': none drawn yet; light grey: "
+        "no drawpoint's area",
         fontsize=8,
     )
     ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of column)")
@@ -505,10 +621,10 @@ def _stress_figures(inputs, fields, probes, j, k, R, plt, save):
     top = max(2.0, float(np.nanpercentile(finite, 99))) if finite.size else 2.0
     for row, (f, name, unit, kw) in enumerate(
         [
-            (s, "vertical stress after the draw", "sigma_v (MPa)",
+            (s, "vertical stress after the draw", "vertical stress (MPa)",
              {"cmap": "viridis", "vmin": 0.0}),
-            (ratio, "sigma_v / pre-draw sigma_v after the draw", "ratio (-)",
-             {"cmap": "RdBu_r", "vmin": 0.0, "vmax": top}),
+            (ratio, "vertical stress after the draw / before it",
+             "ratio (1: unchanged)", {"cmap": "RdBu_r", "vmin": 0.0, "vmax": top}),
         ]
     ):  # fmt: skip
         for col, view in enumerate(("section", "plan")):
@@ -530,17 +646,22 @@ def _stress_figures(inputs, fields, probes, j, k, R, plt, save):
         k0 = min(c[2] for fp in inputs.drawpoints.cells for c in fp)
         z = inputs.table.origin_m[2] + k0 * inputs.table.cell_size_m
         x = np.asarray(probes["mass_drawn_t"], float)
+        plain = {"drawpoints": "drawpoint cells",
+                 "other_caved": "the other broken-rock cells of the level"}  # fmt: skip
         for n, name in enumerate(probes["names"]):
-            ax.plot(x, np.asarray(probes["ratio"])[:, n], "-o", ms=3, label=name)
+            ax.plot(x, np.asarray(probes["ratio"])[:, n], "-o", ms=3,
+                    label=plain.get(name, name))  # fmt: skip
         ax.axhline(1.0, color="grey", lw=0.8)
-        ax.set_xlabel("cumulative tonnes drawn (t)")
-        ax.set_ylabel("sigma_v / pre-draw sigma_v (-)")
+        ax.set_xlabel("tonnes drawn so far, all drawpoints (t)")
+        ax.set_ylabel("vertical stress / vertical stress before the draw")
+        ax.set_ylim(bottom=0)
         ax.set_title(
-            "mean vertical stress ratio on the extraction level\n"
-            f"(Elevation {z:g} m): drawpoint cells vs the other caved cells{rep}",
+            "mean vertical stress on the extraction level "
+            f"(Elevation {z:g} m){rep}\nat each stress update, as a share of the "
+            "stress before the draw",
             fontsize=9,
         )
-        ax.legend(fontsize=8)
+        legend_outside(ax)
     else:
         ax.set_axis_off()
         ax.text(0.5, 0.5, "one stress reading only", ha="center")

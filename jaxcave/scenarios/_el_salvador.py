@@ -523,6 +523,9 @@ def _run_mine_scale(
 
     res0, _ = vertical_stress(runs[0].state, stress, key=stress_key_for(keys[0]))
     floor_map = np.asarray(res0.base_stress_Pa) / 1e6
+    # the plan cells over which rock moved in the draw (at any height): the
+    # stress map tells the de-stressed draw zone from the undisturbed rock
+    moved = np.asarray(flow.movement_zone(runs[0].state)).any(axis=2)
     _figures(
         out,
         sc,
@@ -536,6 +539,7 @@ def _run_mine_scale(
         pnames,
         floor_map,
         paths,
+        moved,
     )
     wall = time.perf_counter() - t_start
     tsum = {k: float(sum(t[k] for t in timings)) for k in timings[0]}
@@ -649,64 +653,107 @@ def _figures(
     pnames,
     floor_map,
     paths,
+    moved=None,
 ):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+    from .._plot_style import (
+        coordinate_ticks,
+        drawpoint_styles,
+        legend_outside,
+        period_ticks,
+    )
+
+    names = sc.drawpoints.names
+    R = cum_t.shape[0]
+    fig, ax = plt.subplots(2, 2, figsize=(13.5, 8.5))
     a = ax[0, 0]
     D = cum_t.shape[2]
-    for d in range(D):
+    with np.errstate(all="ignore"):
+        final = np.nanmedian(cum_dil[:, -1, :], axis=0)
+    styles = drawpoint_styles(names, final)
+    for d, st in enumerate(styles):
         b = np.nanpercentile(cum_dil[:, :, d], [10, 50, 90], axis=0)
         x = cum_t[:, :, d].mean(0) / 1e3
-        a.fill_between(x, b[0], b[2], alpha=0.12, color="C0")
-        a.plot(x, b[1], color="C0", lw=0.7)
-    a.set_xlabel("tonnes drawn per drawpoint (kt)")
-    a.set_ylabel("cumulative dilution (% shale)")
-    a.set_title("dilution curves per drawpoint (median, p10-p90)")
+        if st["highlighted"] and R > 1:
+            a.fill_between(x, b[0], b[2], alpha=0.15, color=st["color"], lw=0)
+        a.plot(x, b[1], color=st["color"], lw=st["lw"], alpha=st["alpha"],
+               zorder=st["zorder"], label=st["label"])  # fmt: skip
+    a.set_xlabel("tonnes drawn by the drawpoint (kt)")
+    a.set_ylabel("cumulative dilution (% shale in what was drawn)")
+    a.set_title(
+        f"dilution per drawpoint: median of {R} replicates"
+        + ("; shaded: p10 to p90" if R > 1 else ""),
+        fontsize=10,
+    )
+    a.set_ylim(bottom=0)
+    legend_outside(a, title="drawpoint", fontsize=7)
     a = ax[0, 1]
     bins = np.linspace(
         0, max(100.0, float(np.nanmax(de)) if np.any(np.isfinite(de)) else 100.0), 21
     )
-    a.hist(de[np.isfinite(de)], bins=bins, alpha=0.6, label="coupled")
+    a.hist(de[np.isfinite(de)], bins=bins, alpha=0.6,
+           label="with stress and fragmentation")  # fmt: skip
     if de_plain is not None:
-        a.hist(de_plain[np.isfinite(de_plain)], bins=bins, alpha=0.6, label="flow only")
-    a.set_xlabel("dilution entry (% of ore column drawn)")
-    a.set_ylabel("drawpoints x replicates")
-    a.legend()
+        a.hist(de_plain[np.isfinite(de_plain)], bins=bins, alpha=0.6,
+               label="gravity flow alone")  # fmt: skip
+    a.set_xlabel("dilution entry (% of the drawpoint's ore column drawn when shale "
+                 "first reports)")  # fmt: skip
+    a.set_ylabel(f"drawpoints (all {R} replicates)")
+    a.set_title("when shale first reaches the drawpoints", fontsize=10)
+    from matplotlib.ticker import MaxNLocator
+
+    a.yaxis.set_major_locator(MaxNLocator(integer=True))
+    legend_outside(a, fontsize=7)
     a = ax[1, 0]
     P = rep["d50_m"].shape[1]
     for k, lab, c in (
-        ("d50_m", "BCCM d50 (reported PSD)", "C1"),
-        ("d50_cell_m", "cell d50 (flow rule)", "C2"),
-    ):
+        ("d50_m", "material drawn, after breakage in the cave (BCCM)", "C1"),
+        ("d50_cell_m", "the same cells as in the block model (before breakage)",
+         "C2"),
+    ):  # fmt: skip
         v = rep[k].reshape(-1, P, D).transpose(1, 0, 2).reshape(P, -1)
         with np.errstate(all="ignore"):
             q = np.nanpercentile(v, [10, 50, 90], axis=1)
-        a.fill_between(np.arange(1, P + 1), q[0], q[2], alpha=0.2, color=c)
+        a.fill_between(np.arange(1, P + 1), q[0], q[2], alpha=0.2, color=c, lw=0)
         a.plot(np.arange(1, P + 1), q[1], color=c, label=lab)
-    a.set_xlabel("period (from 1)")
-    a.set_ylabel("d50 at drawpoints (m)")
-    a.legend()
+    a.set_xlabel("period")
+    a.set_ylabel("median fragment size d50 (m)")
+    a.set_title("fragment size at the drawpoints: median over drawpoints and "
+                "replicates, shaded p10 to p90", fontsize=10)  # fmt: skip
+    period_ticks(a, np.arange(1, P + 1), np.arange(1, P + 1))
+    a.set_ylim(bottom=0)
+    legend_outside(a, fontsize=7)
     a = ax[1, 1]
+    plain = {
+        "drawpoints": "at the drawpoints",
+        "between_drawpoints": "midway between drawpoints",
+        "level": "whole extraction level",
+    }
     for q, nm in enumerate(pnames):
         b = np.nanpercentile(ratio[:, :, q], [10, 50, 90], axis=0)
-        a.fill_between(periods_read, b[0], b[2], alpha=0.2)
-        a.plot(periods_read, b[1], label=nm)
+        a.fill_between(periods_read, b[0], b[2], alpha=0.2, color=f"C{q}", lw=0)
+        a.plot(periods_read, b[1], color=f"C{q}", label=plain.get(nm, nm))
     a.axhline(1.0, color="k", lw=0.5)
     a.set_xlabel("periods completed (0: before the draw)")
-    a.set_ylabel("sigma_v / sigma_v0, extraction level")
-    a.legend()
+    a.set_ylabel("vertical stress / vertical stress before the draw")
+    a.set_title("vertical stress on the extraction level: median of "
+                f"{R} replicates, shaded p10 to p90", fontsize=10)  # fmt: skip
+    period_ticks(a, periods_read, [int(p) for p in periods_read])
+    a.set_ylim(bottom=0)
+    legend_outside(a, fontsize=7)
     fig.suptitle(
-        "El Salvador-like scenario (layout, column and schedule reconstructed)"
+        "El Salvador-like mine (layout, ore column and schedule reconstructed, not "
+        "surveyed): dilution, fragmentation and stress during the draw"
     )
     fig.tight_layout()
     paths["figure"] = out / "mine_scale.png"
-    fig.savefig(paths["figure"], dpi=110)
+    fig.savefig(paths["figure"], dpi=110, bbox_inches="tight")
     plt.close(fig)
-    fig, a = plt.subplots(figsize=(5.5, 6.5))
+    fig, a = plt.subplots(figsize=(7.0, 7.0))
     h = sc.block_model.cell_size
     nx, ny = floor_map.shape
     im = a.imshow(
@@ -715,14 +762,39 @@ def _figures(
     xy = np.array(
         [((i + 0.5) * h, (j + 0.5) * h) for ((i, j, _),) in sc.drawpoints.cells]
     )
-    a.plot(xy[:, 0], xy[:, 1], "w^", ms=3, ls="", label="drawpoints")
-    a.set_xlabel("x along the layout (m, from the model corner)")
-    a.set_ylabel("y along the layout (m, from the model corner)")
-    a.legend(fontsize=7, loc="upper right")
-    fig.colorbar(im, ax=a, label="vertical stress on the extraction level (MPa)")
-    a.set_title("vertical stress on the extraction level after the draw\n"
-                "(replicate 0; the level is caved: no pillars in the model)",
-                fontsize=9)  # fmt: skip
+    a.plot(xy[:, 0], xy[:, 1], "w^", mec="k", mew=0.5, ms=5, ls="",
+           label="drawpoint")  # fmt: skip
+    if len(names) <= 30:  # named; a full layout is named by its rows and columns
+        for (x, y), nm in zip(xy, names, strict=True):
+            a.annotate(nm, (x, y), xytext=(3, 3), textcoords="offset points",
+                       fontsize=6, color="w")  # fmt: skip
+    note = ""
+    if moved is not None and moved.any() and (~moved).any():
+        from matplotlib.lines import Line2D
+
+        a.contour(moved.T.astype(float), levels=[0.5], colors="r", linewidths=1.0,
+                  extent=[0, nx * h, 0, ny * h], origin="lower")  # fmt: skip
+        lab = "outline of the rock that moved in the draw (plan)"
+        a.add_line(Line2D([], [], color="r", lw=1.0, label=lab))
+        out_ = floor_map[~moved]
+        note = (
+            f"\ninside the red line (moved): mean {np.nanmean(floor_map[moved]):.1f}"
+            f" MPa; outside (undisturbed): mean {np.nanmean(out_):.1f} MPa, single "
+            f"cells to {np.nanmax(out_):.1f} MPa:\nthe scatter of the stress model's "
+            "random exponent s (a column never drawn scatters alike; not a wall "
+            "effect)"
+        )
+    a.set_xlabel("local Easting (m; reconstructed layout, no survey grid)")
+    a.set_ylabel("local Northing (m)")
+    coordinate_ticks(a)
+    legend_outside(a, fontsize=7)
+    fig.colorbar(im, ax=a, shrink=0.8,
+                 label="vertical stress on the extraction level (MPa)")  # fmt: skip
+    a.set_title(
+        "vertical stress on the extraction level after the draw (replicate 0;\n"
+        f"the level is all broken rock in the model: no pillars){note}",
+        fontsize=8,
+    )
     paths["stress_map"] = out / "extraction_level_stress.png"
-    fig.savefig(paths["stress_map"], dpi=110)
+    fig.savefig(paths["stress_map"], dpi=110, bbox_inches="tight")
     plt.close(fig)
