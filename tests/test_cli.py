@@ -154,7 +154,7 @@ def test_summary_hashes_files_and_fields(single_run):
     assert {p.name for p in (out / "figures").glob("*.png")} == {
         "drawpoint_layout.png", "material.png", "marker_origin.png", "zones.png",
         "dilution.png", "grade_tonnage.png", "drawn_vs_scheduled.png",
-        "hod_map.png", "dilution_entry_map.png",
+        "hod_map.png", "dilution_entry_map.png", "recovery.png",
     }  # fmt: skip
     # the 3D fields: the initial material is the block model's code column
     bm = io.read_block_model_csv(sc_dir / "blocks.csv")

@@ -203,7 +203,7 @@ def _figures(result, folder: Path) -> list[Path]:
             )
         a.set_title(f"end of period {inp.periods[p]}", fontsize=9)
         a.set_xlabel("Easting (m)")
-        coordinate_ticks(a)
+        coordinate_ticks(a, n=3)  # narrow panels side by side: labels never touch
         if a is not axes[0][0]:
             a.tick_params(labelleft=False)
     axes[0][0].set_ylabel("Northing (m)")
