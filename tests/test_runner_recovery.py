@@ -16,6 +16,7 @@ rounding <= 5e-15) of sums of a few hundred terms, so 1e-12 relative.
 import csv
 import dataclasses
 import json
+import types
 
 import numpy as np
 import pytest
@@ -51,14 +52,16 @@ def _hand_owner(inp, radius_m):
     return own
 
 
-def _hand(inp, log, owner, caved, p, diluent, grades):
+def _hand(inp, log, owner, caved, p, diluent, grades, src=None):
     """In-situ ore and metal per column (cells of ``caved``), and the ore and
     metal drawn by each drawpoint by the end of period ``p``, and the footprint's
-    (drawn from the union of the columns), by plain numpy."""
+    (drawn from the union of the columns), by plain numpy. ``src``: the grades
+    per cell (NaN: unknown), default the block model as read."""
     bm = inp.block_model
     t = np.asarray(bm.cell_tonnes, float)
     mat = np.asarray(bm.material)
-    src = inp.table if inp.sparse is None else inp.sparse.source  # grades as read
+    if src is None:
+        src = inp.table if inp.sparse is None else inp.sparse.source
     D = len(inp.drawpoints)
     levels = [fp[0][2] for fp in inp.drawpoints.cells]
     out = {"col_ore": np.zeros(D), "drawn_ore": np.zeros(D)}
@@ -249,6 +252,64 @@ def test_sparse_missing_grades(sparse):
     assert np.all(np.diff(col_ore, axis=0) == 0)
     for v in got.values():
         assert np.all(np.diff(v, axis=0) >= 0)
+
+
+def test_waste_grades_fill_the_unknown(sparse, tmp_path):
+    """``[dilution] waste_grades = {CU_PCT = 0.5}``: the CAP cell at -99 gets 0.5 %,
+    so it counts as known in situ (its tonnes leave CU_PCT_column_unknown_t and
+    0.5 % of them join the column's metal); the metal recovery is the hand sum
+    over the filled grades (the waste-grades input: the table after the fill)."""
+    toml = sparse_cave_scenario(tmp_path, False)
+    toml.write_text(
+        toml.read_text().replace(
+            "[dilution]\n", "[dilution]\nwaste_grades = {CU_PCT = 0.5}\n"
+        )  # fmt: skip
+    )
+    res = runner.simulate_scenario(
+        runner.build_inputs(runner.load_scenario(toml)), progress=False
+    )
+    out = runner.write_outputs(res, tmp_path / "out")
+    inp = res.inputs
+    bm = inp.block_model
+    caved = np.asarray(bm.cave) & ~np.asarray(bm.air)
+    owner = runner._draw_column.run_draw_columns(inp).owner
+    cap = inp.material_labels.index("CAP")
+    filled = {}  # the grades the flow carries, NaN where still unknown
+    for g in ("CU_PCT", "AU_GT"):
+        a = np.asarray(bm.attributes[g], float)
+        if g in inp.grade_gaps:
+            a = np.where(np.asarray(bm.attributes[f"{g}__known"]) > 0, a, np.nan)
+        filled[g] = a
+    src = types.SimpleNamespace(attributes=filled)
+    read = np.asarray(inp.sparse.source.attributes["CU_PCT"], float)
+    given = (np.asarray(bm.material) == cap) & ~np.isfinite(read) & caved
+    assert given.sum() == 1 and np.all(filled["CU_PCT"][given] == 0.5)
+    log = flow.extraction_log(flow.replicate(res.states, 0))
+    P = inp.schedule.shape[0]
+    h = _hand(inp, log, owner, caved, P - 1, list(inp.diluent_ids),
+              ["CU_PCT", "AU_GT"], src=src)  # fmt: skip
+    summ = _rows(out / "drawpoint_summary.csv")
+    np.testing.assert_allclose(_col(summ, "CU_PCT_column_unknown_t"),
+                               h["unknown_CU_PCT"], rtol=RTOL)  # fmt: skip
+    np.testing.assert_allclose(
+        _col(summ, "CU_PCT_metal_recovery_pct"),
+        100 * h["drawn_CU_PCT"] / h["col_CU_PCT"],
+        rtol=RTOL,
+    )
+    # against the run without waste grades: one cell of unknown grade fewer
+    base = {
+        r["drawpoint"]: r for r in _rows(sparse[False][1] / "drawpoint_summary.csv")
+    }
+    d = int(owner[tuple(np.argwhere(given)[0][:2])])
+    name = inp.drawpoints.names[d]
+    cell_t = float(np.asarray(bm.cell_tonnes)[given][0])
+    row = {r["drawpoint"]: r for r in summ}[name]
+    assert float(base[name]["CU_PCT_column_unknown_t"]) - float(
+        row["CU_PCT_column_unknown_t"]
+    ) == pytest.approx(cell_t, rel=RTOL)
+    assert float(row["CU_PCT_column_metal"]) - float(
+        base[name]["CU_PCT_column_metal"]
+    ) == pytest.approx(0.005 * cell_t, rel=1e-9)
 
 
 def test_cave_column_grows(sparse):
