@@ -523,9 +523,6 @@ def _run_mine_scale(
 
     res0, _ = vertical_stress(runs[0].state, stress, key=stress_key_for(keys[0]))
     floor_map = np.asarray(res0.base_stress_Pa) / 1e6
-    # the plan cells over which rock moved in the draw (at any height): the
-    # stress map tells the de-stressed draw zone from the undisturbed rock
-    moved = np.asarray(flow.movement_zone(runs[0].state)).any(axis=2)
     _figures(
         out,
         sc,
@@ -539,7 +536,6 @@ def _run_mine_scale(
         pnames,
         floor_map,
         paths,
-        moved,
     )
     wall = time.perf_counter() - t_start
     tsum = {k: float(sum(t[k] for t in timings)) for k in timings[0]}
@@ -653,7 +649,6 @@ def _figures(
     pnames,
     floor_map,
     paths,
-    moved=None,
 ):
     import matplotlib
 
@@ -768,21 +763,28 @@ def _figures(
         for (x, y), nm in zip(xy, names, strict=True):
             a.annotate(nm, (x, y), xytext=(3, 3), textcoords="offset points",
                        fontsize=6, color="w")  # fmt: skip
-    note = ""
-    if moved is not None and moved.any() and (~moved).any():
-        from matplotlib.lines import Line2D
+    # the drawpoints' area: half a drawpoint spacing around the outermost ones
+    from matplotlib.patches import Rectangle
 
-        a.contour(moved.T.astype(float), levels=[0.5], colors="r", linewidths=1.0,
-                  extent=[0, nx * h, 0, ny * h], origin="lower")  # fmt: skip
-        lab = "outline of the rock that moved in the draw (plan)"
-        a.add_line(Line2D([], [], color="r", lw=1.0, label=lab))
-        out_ = floor_map[~moved]
+    sx, sy = (c * h for c in EL_SALVADOR["spacing_cells"])
+    x0, x1 = xy[:, 0].min() - sx / 2, xy[:, 0].max() + sx / 2
+    y0, y1 = xy[:, 1].min() - sy / 2, xy[:, 1].max() + sy / 2
+    lab = "the drawpoints' area (half a spacing around)"
+    a.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="r", lw=1.0,
+                          label=lab))  # fmt: skip
+    cx = (np.arange(nx) + 0.5) * h
+    cy = (np.arange(ny) + 0.5) * h
+    inside = ((cx[:, None] > x0) & (cx[:, None] < x1)
+              & (cy[None, :] > y0) & (cy[None, :] < y1))  # fmt: skip
+    note = ""
+    if inside.any() and (~inside).any():
+        out_ = floor_map[~inside]
         note = (
-            f"\ninside the red line (moved): mean {np.nanmean(floor_map[moved]):.1f}"
-            f" MPa; outside (undisturbed): mean {np.nanmean(out_):.1f} MPa, single "
-            f"cells to {np.nanmax(out_):.1f} MPa:\nthe scatter of the stress model's "
-            "random exponent s (a column never drawn scatters alike; not a wall "
-            "effect)"
+            f"\ninside the red line: mean {np.nanmean(floor_map[inside]):.1f} MPa; "
+            f"outside (away from the drawpoints): mean {np.nanmean(out_):.1f} MPa,"
+            f"\nsingle cells to {np.nanmax(out_):.1f} MPa: the scatter of the stress "
+            "model's random exponent s\n(a column never drawn scatters alike, at its "
+            "walls no more than inside: not a wall effect)"
         )
     a.set_xlabel("local Easting (m; reconstructed layout, no survey grid)")
     a.set_ylabel("local Northing (m)")
