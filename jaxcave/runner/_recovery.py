@@ -80,15 +80,24 @@ def column_sums(dc: DrawColumns, caved: np.ndarray, values: dict) -> dict:
     nz)}``, ``{name: (D,)}``: the cells of its tributary area (``dc.owner``) from
     its level up that are in ``caved`` (the column of :func:`draw_columns`)."""
     caved = np.asarray(caved, bool)
-    nz = caved.shape[2]
-    k = np.arange(nz)
     D = len(dc.level)
-    out = {name: np.zeros(D) for name in values}
-    for d in range(D):
-        m = (dc.owner == d)[:, :, None] & (k >= dc.level[d])[None, None, :] & caved
-        for name, v in values.items():
-            out[name][d] = np.asarray(v, float)[m].sum()
-    return out
+    owner = np.asarray(dc.owner)
+    level = np.where(owner >= 0, np.asarray(dc.level)[np.maximum(owner, 0)], 0)
+    k = np.arange(caved.shape[2])
+    # each cell's column (-1: none); the tributary areas partition the plan, so a
+    # cell is in one column at most and one bincount per field sums them all
+    col = np.where(
+        (owner >= 0)[:, :, None] & (k[None, None, :] >= level[:, :, None]) & caved,
+        owner[:, :, None],
+        -1,
+    ).reshape(-1)
+    ok = col >= 0
+    return {
+        name: np.bincount(
+            col[ok], weights=np.asarray(v, float).reshape(-1)[ok], minlength=D
+        )[:D]
+        for name, v in values.items()
+    }
 
 
 def _cell_fields(inputs) -> tuple[dict, dict]:
@@ -109,7 +118,7 @@ def _cell_fields(inputs) -> tuple[dict, dict]:
     return f, factors
 
 
-def _caves(inputs, caved_period, R: int, P: int):
+def _caves(inputs, caved_period):
     """A function ``(r, p) -> (key, caved mask)``: the cells that can be drawn at
     the end of period ``p`` (without ``[cave]``: the block model's cave)."""
     bm = inputs.block_model
@@ -169,7 +178,7 @@ def recovery(inputs, states, hist, dc: DrawColumns, *, caved_period=None) -> Rec
     names = tuple(inputs.block_model.attributes)
     cells, factors = _cell_fields(inputs)
     units = {g: metal_unit(g)[1] for g in inputs.grade_names}
-    cave = _caves(inputs, caved_period, R, P)
+    cave = _caves(inputs, caved_period)
     memo: dict[bytes, dict] = {}
     col = {name: np.zeros((R, P, D)) for name in cells}
     for r in range(R):

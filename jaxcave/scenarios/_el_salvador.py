@@ -706,10 +706,9 @@ def _figures(
     a = ax[1, 0]
     P = rep["d50_m"].shape[1]
     for k, lab, c in (
-        ("d50_m", "material drawn, after breakage in the cave (BCCM)", "C1"),
-        ("d50_cell_m", "the same cells as in the block model (before breakage)",
-         "C2"),
-    ):  # fmt: skip
+        ("d50_m", "drawn, after breakage in the cave (BCCM)", "C1"),
+        ("d50_cell_m", "the same cells in the block model, before breakage", "C2"),
+    ):
         v = rep[k].reshape(-1, P, D).transpose(1, 0, 2).reshape(P, -1)
         with np.errstate(all="ignore"):
             q = np.nanpercentile(v, [10, 50, 90], axis=1)
@@ -721,7 +720,8 @@ def _figures(
                 "replicates, shaded p10 to p90", fontsize=10)  # fmt: skip
     period_ticks(a, np.arange(1, P + 1), np.arange(1, P + 1))
     a.set_ylim(bottom=0)
-    legend_outside(a, fontsize=7)
+    # under the axes: a legend to the right would push the right-hand panels away
+    a.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     a = ax[1, 1]
     plain = {
         "drawpoints": "at the drawpoints",
