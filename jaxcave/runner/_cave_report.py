@@ -184,7 +184,11 @@ def _figures(result, folder: Path) -> list[Path]:
 
     show = list(range(P)) if P <= 6 else list(np.linspace(0, P - 1, 6).astype(int))
     fig, axes = plt.subplots(
-        1, len(show), figsize=(3.2 * len(show), 3.2), squeeze=False
+        1,
+        len(show),
+        figsize=(3.4 * len(show), 3.2),
+        squeeze=False,
+        gridspec_kw={"wspace": 0.3},  # room between the panels' Easting labels
     )
     ext = [xe[0], xe[-1], t.origin_m[1] - h / 2, t.origin_m[1] - h / 2 + ny * h]
     vmax = max(float(np.nanmax(gap)) if np.isfinite(gap).any() else 0.0, h)

@@ -570,6 +570,7 @@ def _hod_maps(plt, inputs, summary):
         im = _plan_values(ax, inputs, hod[p], "YlOrRd", 0.0, top, "{:.1f} m",
                           owner=summary.draw_columns.owner)  # fmt: skip
         ax.set_title(f"end of period {inputs.periods[p]}", fontsize=8)
+    fig.get_layout_engine().set(wspace=0.06)  # room between Easting labels
     for n, ax in enumerate(axes.flat):
         if n % ncol:  # the coordinates are labelled once per row
             ax.set_ylabel("")
