@@ -96,6 +96,16 @@ def _cmd_calibrate_flow(args) -> int:
     from .runner import _calibrate_flow as cf
 
     start = time.perf_counter()
+    if args.history is not None:
+        if args.markers is not None or args.recoveries is not None:
+            raise _Unavailable(
+                "calibrate flow: give --history, or --markers and --recoveries"
+            )
+        return _calibrate_flow_history(args, start)
+    if args.markers is None or args.recoveries is None:
+        raise _Unavailable(
+            "calibrate flow needs --markers CSV and --recoveries CSV, or --history CSV"
+        )
     with _output(args) as folder:
         say = (
             None if args.quiet else (lambda s: print(f"jaxcave: {s}", file=sys.stderr))
@@ -129,6 +139,52 @@ def _cmd_calibrate_flow(args) -> int:
         _warn_not_converged("the flow fit", "n is not identified (see the report)")
     print(f"wrote {out}; ran in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _calibrate_flow_history(args, start) -> int:
+    from .io import write_csv
+    from .runner import _calibrate_flow_history as ch
+
+    with _output(args) as folder:
+        say = (
+            None if args.quiet else (lambda s: print(f"jaxcave: {s}", file=sys.stderr))
+        )
+        cal = ch.calibrate_flow_history(
+            args.scenario,
+            args.history,
+            holdout_periods=args.holdout_periods,
+            fit=args.fit,
+            replicates=args.replicates,
+            n0=args.n0,
+            m0=args.m0,
+            thresholds=args.thresholds,
+            steps=args.steps,
+            seed=args.seed,
+            progress=say,
+        )
+        with folder.writing("flow_calibration.json") as p:
+            p.write_text(json.dumps(cal.summary(), indent=2) + "\n")
+        with folder.writing("flow_calibration.csv") as p:
+            write_csv(p, ch.history_rows(cal))
+        out = folder.commit()
+    print(cal.report())
+    missed = [p for p in cal.fitted if not cal.fit.identified[p]]
+    if missed or not cal.fit.converged:
+        why = f"{', '.join(missed)} not identified" if missed else "not converged"
+        _warn_not_converged("the flow fit", f"{why} (see the report)")
+    print(f"wrote {out}; ran in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _fit_params(text: str) -> tuple[str, ...]:
+    values = tuple(v.strip() for v in text.split(","))
+    if (
+        not values
+        or any(v not in ("n", "m") for v in values)
+        or len(set(values)) != len(values)
+    ):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected n, m or n,m")
+    return values
 
 
 def _thresholds(text: str) -> tuple[int, ...]:
@@ -778,11 +834,21 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("scenario", help="scenario TOML: the mine (block model, "
                    "drawpoints, schedule, m, order; its n is the start)")  # fmt: skip
-    p.add_argument("--markers", required=True, metavar="CSV",
+    p.add_argument("--markers", default=None, metavar="CSV",
                    help="installed markers: id, Easting, Northing, Elevation",
                    )  # fmt: skip
-    p.add_argument("--recoveries", required=True, metavar="CSV",
+    p.add_argument("--recoveries", default=None, metavar="CSV",
                    help="recovered markers: id, drawpoint, tonnes")  # fmt: skip
+    p.add_argument("--history", default=None, metavar="CSV",
+                   help="drawpoint history instead of markers: drawpoint, period, "
+                   "tonnes, dilution_pct and/or grades")  # fmt: skip
+    p.add_argument("--holdout-periods", type=_nonneg_int(0), default=None,
+                   metavar="K", help="--history: the last K periods are held out "
+                   "and predicted (default a third)")  # fmt: skip
+    p.add_argument("--fit", type=_fit_params, default=("n", "m"), metavar="n,m",
+                   help="--history: the parameters fitted (default n,m)")  # fmt: skip
+    p.add_argument("--m0", type=float, default=None,
+                   help="--history: starting m (default: the scenario's)")  # fmt: skip
     p.add_argument("--holdout", type=_share, default=0.25, metavar="SHARE",
                    help="share of the markers left out and predicted",
                    )  # fmt: skip

@@ -25,6 +25,10 @@ from ._drawpoints import (
     DrawpointRecord as DrawpointRecord,
     read_drawpoints_csv as read_drawpoints_csv,
 )
+from ._history import (
+    HistoryTable as HistoryTable,
+    read_history_csv as read_history_csv,
+)
 from ._markers import (
     MarkerTable as MarkerTable,
     RecoveryTable as RecoveryTable,
@@ -56,6 +60,8 @@ __all__ = [
     "DrawScheduleTable",
     "read_schedule_csv",
     "InputError",
+    "HistoryTable",
+    "read_history_csv",
     "MarkerTable",
     "RecoveryTable",
     "read_markers_csv",

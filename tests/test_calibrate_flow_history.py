@@ -1,0 +1,198 @@
+"""``jaxcave calibrate flow --history``: (n, m) fitted to a drawpoint dilution history
+made by the model with known (n, m), on a small mine of two materials (ore, and a
+finer waste beside and above it: m only matters where d50 differs).
+
+Independent references: (1) the Jacobian of the fit is the score-function estimate
+of ``flow.expected_grad``, column by column: with the same keys the two give the
+same numbers (to rounding); (2) with one d50 everywhere Eq. 4's d50 factor is a
+constant, so ``d/dm log p = 0`` exactly and m must come out "not identified" (the
+evidence is exactly 0, not small); (3) the slow tests recover the known parameters
+within two of their reported standard errors (a 95 % statement)."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxcave import _cli, flow, runner
+from jaxcave.flow import _history_fit as H
+
+BACKEND = "native" if flow.native_available() else "jax"
+#: 10 x 5 x 8 cells of 1 m: waste in the two outer x-slices and the top two levels
+SHAPE = (10, 5, 8)
+
+
+def _materials():
+    mat = np.zeros(SHAPE, int)
+    mat[:2], mat[-2:], mat[:, :, 6:] = 1, 1, 1
+    return mat
+
+
+def _mine(waste_d50=0.1):
+    mat = _materials()
+    bm = flow.BlockModel(mat, 2000.0, np.where(mat == 1, waste_d50, 0.4), cell_size=1)
+    dps = flow.Drawpoints(["a", "b"], [(3, 2, 0), (6, 2, 0)])
+    return bm, dps, np.full((8, 2), 15.0)
+
+
+def _truth(bm, dps, sched, n, m, seed=99):
+    p = flow.FlowParams(n, m, 1, order="sweep")
+    _, v = H.predict_history(
+        bm, dps, sched, p, keys=jax.random.split(jax.random.key(seed), 1),
+        diluent=1, backend=BACKEND,
+    )  # fmt: skip
+    return {"dilution_pct": v[0, :, :, 0]}
+
+
+def test_jacobian_is_expected_grad_column_by_column():
+    bm, dps, sched = _mine()
+    keys = jax.random.split(jax.random.key(3), 8)
+    params = flow.with_score(flow.FlowParams(3.0, 0.3, 1, order="sweep"))
+
+    def stat(h):
+        return H.history_statistics(h, diluent=1)[1]
+
+    S, sc = H._ensemble(bm, dps, sched, params, keys, BACKEND, stat)
+    S = S.reshape(8, -1)
+    mu, J, Jse, *_ = H._moments(S, sc, S.mean(0))
+    for k in (5, 11):  # (period 2, dp b) and (period 5, dp b)
+        p, d = divmod(k, 2)
+
+        def loss(st, h, p=p, d=d):
+            return H.history_statistics(h, diluent=1)[1][p, d, 0]
+
+        mean, g, se = flow.expected_grad(
+            loss, params, keys, bm, dps, sched, backend=BACKEND
+        )
+        # the same trajectories (same keys, kernel and order): equal to rounding
+        np.testing.assert_allclose(float(mean), mu[k], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose([g.n, g.m], J[k], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose([se.n, se.m], Jse[k], rtol=1e-9, atol=1e-9)
+    assert np.abs(J[:, 1]).max() > 0  # the d50 contrast: m moves the dilution
+
+
+def test_one_d50_everywhere_m_is_not_identified():
+    """Reference (2): the d/dm score is 0 for every choice, so the evidence for m
+    is exactly 0 and m is held; the report says so."""
+    bm, dps, sched = _mine(waste_d50=0.4)
+    obs = _truth(bm, dps, sched, 4.0, 0.0)
+    f = H.fit_history(
+        bm, dps, sched[:5], obs, keys=jax.random.split(jax.random.key(1), 8),
+        diluent=1, n0=3.0, m0=0.25, steps=1, backend=BACKEND, order="sweep",
+    )  # fmt: skip
+    assert f.evidence["m"] == (0.0, 3.29, "score identically 0")
+    assert not f.identified["m"]
+    assert f.m == 0.25 and np.isnan(f.m_se)
+    assert f.entries == 10  # 5 periods x 2 drawpoints, all measured
+
+
+def test_fit_arguments_are_checked():
+    bm, dps, sched = _mine()
+    obs = _truth(bm, dps, sched, 4.0, 0.0)
+    keys = jax.random.split(jax.random.key(1), 4)
+    with pytest.raises(ValueError, match="fit="):
+        H.fit_history(bm, dps, sched, obs, keys=keys, diluent=1, fit=("k",))
+    with pytest.raises(ValueError, match="no such statistic"):
+        H.fit_history(bm, dps, sched, {"CU": obs["dilution_pct"]}, keys=keys,
+                      diluent=1)  # fmt: skip
+
+
+def _scenario(folder, n=4.0, m=0.5, seed=99):
+    """The mine of :func:`_mine` as a scenario, and the history of one run at
+    (n, m) written as a mine would (drawpoint, period, tonnes, dilution %)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    mat = _materials()
+    rows = ["Easting,Northing,Elevation,Density_kg_m3,Rock,D50_M"]
+    for (i, j, k), v in np.ndenumerate(mat):
+        rock, d50 = ("waste", 0.1) if v else ("ore", 0.4)
+        rows.append(f"{i + 0.5},{j + 0.5},{k + 0.5},2000,{rock},{d50}")
+    (folder / "blocks.csv").write_text("\n".join(rows) + "\n")
+    (folder / "drawpoints.csv").write_text(
+        "DPName,Easting,Northing,Elevation\na,3.5,2.5,0.5\nb,6.5,2.5,0.5\n"
+    )
+    (folder / "schedule.csv").write_text(
+        "period,drawpoint,tonnes\n"
+        + "".join(f"{p},{d},15\n" for p in range(1, 9) for d in "ab")
+    )
+    toml = folder / "mine.toml"
+    toml.write_text(
+        '[inputs]\nblock_model = "blocks.csv"\ndrawpoints = "drawpoints.csv"\n'
+        'schedule = "schedule.csv"\n[block_model]\nmaterial = "Rock"\n'
+        'd50 = "D50_M"\n[flow]\nn = 3.0\nm = 0.2\norder = "sweep"\n'
+        '[dilution]\ndiluent = ["waste"]\n'
+    )
+    inp = runner.build_inputs(runner.load_scenario(toml))
+    obs = _truth(inp.block_model, inp.drawpoints, inp.schedule, n, m, seed)
+    lines = ["drawpoint,period,tonnes,dilution_pct"]
+    for p in range(8):
+        for d, name in enumerate("ab"):
+            lines.append(f"{name},{p + 1},15,{float(obs['dilution_pct'][p, d])!r}")
+    (folder / "history.csv").write_text("\n".join(lines) + "\n")
+    return toml
+
+
+def test_cli_writes_fit_and_predict_rows_with_units(tmp_path, capsys):
+    """A real (tiny: R = 4, one step) run through the CLI: the table's rows are
+    the fitted periods (fit) and the last two (predict), units in the headers, a
+    convergence line, a parameter line for each of n and m."""
+    toml = _scenario(tmp_path / "mine")
+    out = tmp_path / "out"
+    rc = _cli.main(
+        ["calibrate", "flow", str(toml), "--history", str(toml.parent / "history.csv"),
+         "--holdout-periods", "2", "--replicates", "4", "--steps", "1",
+         "--out", str(out)]
+    )  # fmt: skip
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "entries fitted (periods 1-6)" in printed
+    assert ("converged" in printed) and ("dilution_pct (%)" in printed)
+    for p in ("n", "m"):
+        assert any(line.startswith((f"{p} = ", f"{p}: not identified"))
+                   for line in printed.splitlines())  # fmt: skip
+    csv = (out / "flow_calibration.csv").read_text().splitlines()
+    assert csv[0] == (
+        "part,period,drawpoint,statistic,unit,observed,predicted_mean,"
+        "predicted_sd,predicted_p10,predicted_p90"
+    )
+    parts = [r.split(",")[0] for r in csv[1:]]
+    assert parts == ["fit"] * 12 + ["predict"] * 4
+    assert all(r.split(",")[4] == "%" for r in csv[1:])
+    s = json.loads((out / "flow_calibration.json").read_text())
+    assert s["held_out_periods"] == 2 and s["fit_periods"] == 6
+    assert s["replicates"] == 4 and len(s["steps"]) >= 1
+
+
+@pytest.mark.parametrize(
+    ("args", "msg"),
+    [
+        (["--markers", "m.csv"], "give --history, or --markers"),
+        (["--holdout-periods", "8"], "holdout_periods=8"),
+        (["--fit", "n,q"], None),
+    ],
+)
+def test_cli_bad_arguments(tmp_path, capsys, args, msg):
+    toml = _scenario(tmp_path / "mine")
+    argv = ["calibrate", "flow", str(toml), "--history",
+            str(toml.parent / "history.csv"), "--out", str(tmp_path / "o"),
+            *args]  # fmt: skip
+    if msg is None:  # argparse's own refusal
+        with pytest.raises(SystemExit) as e:
+            _cli.main(argv)
+        assert e.value.code == 2
+        return
+    assert _cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and "\n" not in err
+
+
+def test_cli_bad_history_is_one_line(tmp_path, capsys):
+    toml = _scenario(tmp_path / "mine")
+    bad = toml.parent / "bad.csv"
+    bad.write_text("drawpoint,period,tonnes,dilution_pct\na,1,15,3\nz,2,15,4\n")
+    rc = _cli.main(["calibrate", "flow", str(toml), "--history", str(bad),
+                    "--out", str(tmp_path / "o")])  # fmt: skip
+    assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("jaxcave: ") and "bad.csv:3: column 'drawpoint'" in err
+    assert "'z'" in err and "\n" not in err
