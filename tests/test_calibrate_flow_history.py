@@ -196,3 +196,61 @@ def test_cli_bad_history_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("jaxcave: ") and "bad.csv:3: column 'drawpoint'" in err
     assert "'z'" in err and "\n" not in err
+
+
+def _top_mine(waste_d50):
+    """9 x 5 x 12 cells of 1 m, ore under waste from level 8 (the draw reaches it
+    within the first periods), two drawpoints, nine periods of 30 t."""
+    mat = np.zeros((9, 5, 12), int)
+    mat[:, :, 8:] = 1
+    bm = flow.BlockModel(mat, 2000.0, np.where(mat == 1, waste_d50, 0.4), cell_size=1)
+    dps = flow.Drawpoints(["a", "b"], [(2, 2, 0), (6, 2, 0)])
+    return bm, dps, np.full((9, 2), 30.0)
+
+
+def _fit_and_predict(waste_d50, m_true, m0, R=4096):
+    bm, dps, sched = _top_mine(waste_d50)
+    obs = _truth(bm, dps, sched, 4.0, m_true)
+    f = H.fit_history(
+        bm, dps, sched[:6], obs, keys=jax.random.split(jax.random.key(1), R),
+        diluent=1, n0=3.0, m0=m0, steps=8, backend=BACKEND, order="sweep",
+    )  # fmt: skip
+    # the three held-out periods predicted at the fit with fresh keys: their
+    # observed mean dilution inside the 1-99 % range of the predicted one
+    _, S = H.predict_history(
+        bm, dps, sched, flow.FlowParams(f.n, f.m, f.threshold, order="sweep"),
+        keys=jax.random.split(jax.random.key(2), 256), diluent=1, backend=BACKEND,
+    )  # fmt: skip
+    late = np.nanmean(S[:, 6:, :, 0], axis=(1, 2))
+    lo, hi = np.percentile(late, [1, 99])
+    assert lo <= np.mean(obs["dilution_pct"][6:]) <= hi, (lo, hi)
+    return f
+
+
+@pytest.mark.slow  # about 30 s alone on 2 cores
+def test_one_d50_recovers_n_and_reports_m_not_identified():
+    """Two materials of one d50 (waste differs only by label): n = 4 recovered
+    within two of its standard errors, an informative SE; m not identified (its
+    score is 0). Seen 2026-12-24 (native kernel, R = 4096): n = 3.335 +- 0.862,
+    evidence for n z = 7.10 > 3.29, converged."""
+    f = _fit_and_predict(0.4, 0.0, 0.0)
+    assert f.identified["n"] and f.converged, f
+    assert 0 < f.n_se < 1.5 and abs(f.n - 4.0) < 2 * f.n_se, (f.n, f.n_se)
+    assert not f.identified["m"] and f.evidence["m"][2] == "score identically 0"
+
+
+@pytest.mark.slow  # about 30 s alone on 2 cores
+def test_d50_contrast_recovers_m():
+    """Waste four times finer than the ore, (n, m) = (4, 0.5): m, which the
+    dilution sees strongly through fines migration, within two of its standard
+    errors of 0.5. n is weak beside it: seen 2026-12-24 (native, R = 4096) m =
+    0.599 +- 0.087 and n not identified (z of the standardised sum 2.07 <= 3.29,
+    held at 1.385 where an early noisy step had taken it). The test holds the
+    report to its word: if n is reported identified it must be within 2 SE."""
+    f = _fit_and_predict(0.1, 0.5, 0.2)
+    assert f.identified["m"] and f.converged, f
+    assert 0 < f.m_se < 0.3 and abs(f.m - 0.5) < 2 * f.m_se, (f.m, f.m_se)
+    if f.identified["n"]:
+        assert abs(f.n - 4.0) < 2 * f.n_se, (f.n, f.n_se)
+    else:
+        assert np.isnan(f.n_se) and f.evidence["n"][0] <= f.evidence["n"][1]
