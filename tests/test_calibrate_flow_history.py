@@ -87,6 +87,25 @@ def test_one_d50_everywhere_m_is_not_identified():
     assert f.entries == 10  # 5 periods x 2 drawpoints, all measured
 
 
+def test_grade_statistic_is_the_complement_of_dilution():
+    """Ore at grade 1, waste at 0: the tonnage-weighted grade of what a drawpoint
+    drew is exactly 1 - dilution / 100 (a second route to the same tonnes)."""
+    bm0, dps, sched = _mine()
+    mat = _materials()
+    bm = flow.BlockModel(
+        mat, 2000.0, np.where(mat == 1, 0.1, 0.4), cell_size=1,
+        attributes={"CU": np.where(mat == 1, 0.0, 1.0)},
+    )  # fmt: skip
+    _, v = H.predict_history(
+        bm, dps, sched, flow.FlowParams(4.0, 0.5, 1, order="sweep"),
+        keys=jax.random.split(jax.random.key(4), 3), diluent=1,
+        grades={"CU": (0, None)}, backend=BACKEND,
+    )  # fmt: skip
+    assert v.shape == (3, 8, 2, 2) and np.isfinite(v).all()
+    np.testing.assert_allclose(v[..., 1], 1.0 - v[..., 0] / 100.0, atol=1e-12)
+    assert v[..., 0].max() > 0  # the draw reached the waste
+
+
 def test_fit_arguments_are_checked():
     bm, dps, sched = _mine()
     obs = _truth(bm, dps, sched, 4.0, 0.0)
@@ -103,10 +122,10 @@ def _scenario(folder, n=4.0, m=0.5, seed=99):
     (n, m) written as a mine would (drawpoint, period, tonnes, dilution %)."""
     folder.mkdir(parents=True, exist_ok=True)
     mat = _materials()
-    rows = ["Easting,Northing,Elevation,Density_kg_m3,Rock,D50_M"]
+    rows = ["Easting,Northing,Elevation,Density_kg_m3,Rock,D50_M,CU_PCT"]
     for (i, j, k), v in np.ndenumerate(mat):
-        rock, d50 = ("waste", 0.1) if v else ("ore", 0.4)
-        rows.append(f"{i + 0.5},{j + 0.5},{k + 0.5},2000,{rock},{d50}")
+        rock, d50, cu = ("waste", 0.1, 0.0) if v else ("ore", 0.4, 1.0)
+        rows.append(f"{i + 0.5},{j + 0.5},{k + 0.5},2000,{rock},{d50},{cu}")
     (folder / "blocks.csv").write_text("\n".join(rows) + "\n")
     (folder / "drawpoints.csv").write_text(
         "DPName,Easting,Northing,Elevation\na,3.5,2.5,0.5\nb,6.5,2.5,0.5\n"
@@ -124,10 +143,13 @@ def _scenario(folder, n=4.0, m=0.5, seed=99):
     )
     inp = runner.build_inputs(runner.load_scenario(toml))
     obs = _truth(inp.block_model, inp.drawpoints, inp.schedule, n, m, seed)
-    lines = ["drawpoint,period,tonnes,dilution_pct"]
+    # the grade of the same tonnes (ore 1, waste 0), sampled at drawpoint a only
+    lines = ["drawpoint,period,tonnes,dilution_pct,CU_PCT"]
     for p in range(8):
         for d, name in enumerate("ab"):
-            lines.append(f"{name},{p + 1},15,{float(obs['dilution_pct'][p, d])!r}")
+            dil = float(obs["dilution_pct"][p, d])
+            cu = repr(1.0 - dil / 100.0) if name == "a" else ""
+            lines.append(f"{name},{p + 1},15,{dil!r},{cu}")
     (folder / "history.csv").write_text("\n".join(lines) + "\n")
     return toml
 
@@ -155,9 +177,14 @@ def test_cli_writes_fit_and_predict_rows_with_units(tmp_path, capsys):
         "part,period,drawpoint,statistic,unit,observed,predicted_mean,"
         "predicted_sd,predicted_p10,predicted_p90"
     )
-    parts = [r.split(",")[0] for r in csv[1:]]
-    assert parts == ["fit"] * 12 + ["predict"] * 4
-    assert all(r.split(",")[4] == "%" for r in csv[1:])
+    rows = [r.split(",") for r in csv[1:]]
+    # dilution at both drawpoints, then the grade at a: fitted periods, held out
+    assert [(r[0], r[3], r[4]) for r in rows] == (
+        [("fit", "dilution_pct", "%")] * 12 + [("predict", "dilution_pct", "%")] * 4
+        + [("fit", "CU_PCT", "block model")] * 6
+        + [("predict", "CU_PCT", "block model")] * 2
+    )  # fmt: skip
+    assert {r[2] for r in rows if r[3] == "CU_PCT"} == {"a"}
     s = json.loads((out / "flow_calibration.json").read_text())
     assert s["held_out_periods"] == 2 and s["fit_periods"] == 6
     assert s["replicates"] == 4 and len(s["steps"]) >= 1
