@@ -825,15 +825,20 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate_travel)
     p = calsub.add_parser(
         "flow",
-        help="fit the flow rule's n to a marker trial (expected_grad)",
+        help="fit the flow rule's n (and m) to a marker trial or a drawpoint "
+        "history (expected_grad)",
         description="Fit the distance exponent n of the flow rule (and search the "
         "void threshold) to a mine's marker trial by Newton steps with the "
         "gradient of jaxcave.flow.expected_grad, on the mine of a scenario file; "
-        "a share of the markers is held out and predicted. Writes "
-        "flow_calibration.json and flow_calibration.csv (docs/cli.md).",
+        "a share of the markers is held out and predicted. With --history: fit n "
+        "and m to a drawpoint dilution / grade history by Gauss-Newton steps with "
+        "the expected_grad estimator's Jacobian, the last periods held out and "
+        "predicted. Writes flow_calibration.json and flow_calibration.csv "
+        "(docs/cli.md).",
     )
     p.add_argument("scenario", help="scenario TOML: the mine (block model, "
-                   "drawpoints, schedule, m, order; its n is the start)")  # fmt: skip
+                   "drawpoints, schedule, m, order; its n and m start the fit)",
+                   )  # fmt: skip
     p.add_argument("--markers", default=None, metavar="CSV",
                    help="installed markers: id, Easting, Northing, Elevation",
                    )  # fmt: skip
