@@ -155,15 +155,16 @@ def _scenario(folder, n=4.0, m=0.5, seed=99):
 
 
 def test_cli_writes_fit_and_predict_rows_with_units(tmp_path, capsys):
-    """A real (tiny: R = 4, one step) run through the CLI: the table's rows are
-    the fitted periods (fit) and the last two (predict), units in the headers, a
-    convergence line, a parameter line for each of n and m."""
+    """A real (tiny: R = 4, one step, thresholds 1 and 2) run through the CLI: the
+    table's rows are the fitted periods (fit) and the last two (predict), units in
+    the headers, a convergence line, a parameter line for each of n and m, the
+    threshold of smaller misfit kept."""
     toml = _scenario(tmp_path / "mine")
     out = tmp_path / "out"
     rc = _cli.main(
         ["calibrate", "flow", str(toml), "--history", str(toml.parent / "history.csv"),
          "--holdout-periods", "2", "--replicates", "4", "--steps", "1",
-         "--out", str(out)]
+         "--thresholds", "1,2", "--out", str(out)]
     )  # fmt: skip
     assert rc == 0
     printed = capsys.readouterr().out
@@ -187,7 +188,12 @@ def test_cli_writes_fit_and_predict_rows_with_units(tmp_path, capsys):
     assert {r[2] for r in rows if r[3] == "CU_PCT"} == {"a"}
     s = json.loads((out / "flow_calibration.json").read_text())
     assert s["held_out_periods"] == 2 and s["fit_periods"] == 6
-    assert s["replicates"] == 4 and len(s["steps"]) >= 1
+    assert s["replicates"] == 4 and len(s["steps"]) >= 2
+    # the threshold searched: both fitted, the one of smaller misfit kept
+    by = s["by_threshold"]
+    assert set(by) == {"1", "2"} and {st["threshold"] for st in s["steps"]} == {1, 2}
+    assert s["threshold"] == int(min(by, key=lambda k: by[k]["misfit"]))
+    assert s["misfit"] == by[str(s["threshold"])]["misfit"]
 
 
 @pytest.mark.parametrize(

@@ -39,6 +39,7 @@ searched: the one with the smallest weighted misfit is kept.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -130,7 +131,8 @@ def _ensemble(bm, dps, schedule, params, keys, backend, stat):
 def _fill_nan(S):
     # a replicate that drew nothing there (an exhausted column) has no dilution:
     # it takes the mean of those that drew, so the entry keeps its replicates
-    with np.errstate(invalid="ignore"):
+    with warnings.catch_warnings():  # an entry no replicate drew: dropped later
+        warnings.simplefilter("ignore", RuntimeWarning)
         mean = np.nanmean(S, axis=0)
     return np.where(np.isnan(S), mean[None], S)
 
