@@ -169,9 +169,14 @@ def _calibrate_flow_history(args, start) -> int:
         out = folder.commit()
     print(cal.report())
     missed = [p for p in cal.fitted if not cal.fit.identified[p]]
-    if missed or not cal.fit.converged:
-        why = f"{', '.join(missed)} not identified" if missed else "not converged"
-        _warn_not_converged("the flow fit", f"{why} (see the report)")
+    if not cal.fit.converged:
+        _warn_not_converged("the flow fit", "see the report")
+    if missed:  # one line, beside the report's own line per parameter
+        print(
+            f"jaxcave: warning: the flow fit: {', '.join(missed)} not identified by "
+            "the history (see the report)",
+            file=sys.stderr,
+        )
     print(f"wrote {out}; ran in {time.perf_counter() - start:.1f} s")
     return 0
 

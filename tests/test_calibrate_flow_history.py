@@ -167,12 +167,16 @@ def test_cli_writes_fit_and_predict_rows_with_units(tmp_path, capsys):
          "--thresholds", "1,2", "--out", str(out)]
     )  # fmt: skip
     assert rc == 0
-    printed = capsys.readouterr().out
+    got = capsys.readouterr()
+    printed = got.out
     assert "entries fitted (periods 1-6)" in printed
     assert ("converged" in printed) and ("dilution_pct (%)" in printed)
     for p in ("n", "m"):
         assert any(line.startswith((f"{p} = ", f"{p}: not identified"))
                    for line in printed.splitlines())  # fmt: skip
+    # one warning line per kind: not converged, and the parameters not identified
+    warn = [w for w in got.err.splitlines() if "warning" in w]
+    assert len(warn) == ("NOT converged" in printed) + ("not identified" in printed)
     csv = (out / "flow_calibration.csv").read_text().splitlines()
     assert csv[0] == (
         "part,period,drawpoint,statistic,unit,observed,predicted_mean,"
