@@ -291,3 +291,30 @@ def test_d50_contrast_recovers_m():
         assert abs(f.n - 4.0) < 2 * f.n_se, (f.n, f.n_se)
     else:
         assert np.isnan(f.n_se) and f.evidence["n"][0] <= f.evidence["n"][1]
+
+
+@pytest.mark.slow  # about 15 s alone on 2 cores
+def test_m_standard_error_matches_the_spread_over_histories():
+    """The reported SE against an independent measure of the estimate's error: 12
+    histories of the same mine at (n, m) = (4, 0.5) (seeds 100-111), m fitted
+    with n held at 4 (R = 512). The standard deviation of the 12 estimates must be
+    within 0.6-1.6 times the mean reported SE (a sample sd of 12 has a relative
+    standard error near 21 %: the band is about 2.5 of them), and their mean within
+    three standard errors of the mean of 0.5. Seen 2026-12-24 (native): sd 0.0996,
+    mean SE 0.1025, mean 0.473, 10 of 12 within 2 SE."""
+    bm, dps, sched = _top_mine(0.1)
+    est, se = [], []
+    for seed in range(100, 112):
+        obs = _truth(bm, dps, sched, 4.0, 0.5, seed=seed)
+        f = H.fit_history(
+            bm, dps, sched[:6], obs, keys=jax.random.split(jax.random.key(1), 512),
+            diluent=1, n0=4.0, m0=0.3, fit=("m",), steps=8, backend=BACKEND,
+            order="sweep",
+        )  # fmt: skip
+        assert f.identified["m"] and not f.identified["n"], f
+        est.append(f.m)
+        se.append(f.m_se)
+    est, se = np.array(est), np.array(se)
+    ratio = est.std(ddof=1) / se.mean()
+    assert 0.6 < ratio < 1.6, (ratio, est, se)
+    assert abs(est.mean() - 0.5) < 3 * se.mean() / np.sqrt(12), est
