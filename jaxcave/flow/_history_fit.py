@@ -71,6 +71,7 @@ class HistoryFit:
         entries: K, the measured entries fitted.
         steps: ``(threshold, n, m, misfit, step_n, step_m)`` per Gauss-Newton step.
         by_threshold: ``{threshold: (n, m, misfit, converged)}``.
+        start: ``{"n": n0, "m": m0}``.
     """
 
     n: float
@@ -85,6 +86,7 @@ class HistoryFit:
     entries: int
     steps: tuple
     by_threshold: dict
+    start: dict
 
 
 def history_statistics(history, *, diluent, grades=None):
@@ -324,6 +326,7 @@ def fit_history(
         entries=int(y.size),
         steps=tuple(hist),
         by_threshold=by,
+        start={"n": float(n0), "m": float(m0)},
     )
 
 

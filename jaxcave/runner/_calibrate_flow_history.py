@@ -64,6 +64,7 @@ class HistoryCalibration:
             "identified": f.identified,
             "evidence": {k: list(v) for k, v in f.evidence.items()},
             "entries": f.entries,
+            "start": f.start,
             "fitted_parameters": list(self.fitted),
             "fit_periods": self.fit_periods,
             "held_out_periods": self.held_out,
@@ -98,8 +99,8 @@ class HistoryCalibration:
                 out.append(f"{p} = {v:.3f} +- {se:.3f} (1 SE)")
             else:
                 out.append(
-                    f"{p}: not identified (held at {v:.3f}; {test} {stat:.3g} <= "
-                    f"{crit:.3g})"
+                    f"{p}: not identified (held at {v:.3f}, started at "
+                    f"{f.start[p]:g}; {test} {stat:.3g} <= {crit:.3g})"
                 )
         return out
 
