@@ -43,6 +43,7 @@ from ._outputs import (
     zone_width,
 )
 from ._scaling import lateral_variance, scale_n
+from ._schedule_grad import schedule_grad, schedule_score_estimate
 from ._simulate import (
     load_checkpoint,
     log_capacity_for,
@@ -111,6 +112,8 @@ __all__ = [
     "run_period",
     "save_checkpoint",
     "scale_n",
+    "schedule_grad",
+    "schedule_score_estimate",
     "score_function_estimate",
     "simulate",
     "simulate_cave",

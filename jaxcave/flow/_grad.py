@@ -86,7 +86,8 @@ def score_function_estimate(losses, scores, *, baseline: str = "loo"):
 
 
 def with_score(params: FlowParams) -> FlowParams:
-    """``params`` with ``score=True`` (the same n, m, threshold and order).
+    """``params`` with ``score=True`` (the same n, m, threshold, order and
+    draw count).
 
     ``FlowParams.score`` defaults to False: runs that estimate no gradient skip
     the score's work. The estimators call this on the parameters they are given,
@@ -96,7 +97,14 @@ def with_score(params: FlowParams) -> FlowParams:
     if params.score:
         return params
     # score is a static field, which eqx.tree_at cannot replace: rebuild
-    return FlowParams(params.n, params.m, params.threshold, params.order, score=True)
+    return FlowParams(
+        params.n,
+        params.m,
+        params.threshold,
+        params.order,
+        score=True,
+        draw_count=params.draw_count,
+    )
 
 
 def _as_params(params: FlowParams, g) -> FlowParams:

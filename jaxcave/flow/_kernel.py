@@ -21,6 +21,7 @@ import numpy as np
 from jax import lax
 
 from ._checks import check_log, check_period_inputs
+from ._count import draw_bernoulli_count
 from ._model import FlowParams
 from ._native import resolve_backend, run_period_native
 from ._sequential import _choose, run_period_sequential
@@ -46,6 +47,9 @@ class PeriodRecord(eqx.Module):
             (its column is exhausted or blocked) (D,).
         sweeps: sweeps the period took () (order "sequential": rounds of draws).
         moves: void moves made in the period ().
+        schedule_score: d/dt log P(this period's cell counts) per drawpoint, t the
+            period's scheduled tonnes, in 1/t (D,); 0 unless
+            ``FlowParams.draw_count="bernoulli"`` (:func:`~jaxcave.flow.schedule_grad`).
     """
 
     tonnes: jax.Array
@@ -57,6 +61,7 @@ class PeriodRecord(eqx.Module):
     exhausted: jax.Array
     sweeps: jax.Array
     moves: jax.Array
+    schedule_score: jax.Array
 
 
 def _offsets(geo: Geometry):
@@ -269,6 +274,25 @@ def _guard_jvp(primals, tangents):
     raise PathwiseGradientError(_PATHWISE_MSG)
 
 
+_PATHWISE_T_MSG = (
+    "jax.grad / jax.jvp through the gravity-flow automaton with respect to the "
+    "scheduled tonnes under FlowParams(draw_count='bernoulli') is not defined: the "
+    "cells drawn are random whole numbers, so every output is piecewise constant in "
+    "the tonnes. Use jaxcave.flow.schedule_grad(loss, params, keys, ...) for an "
+    "unbiased estimate of the gradient of the expected loss (score function)."
+)
+
+
+@jax.custom_jvp
+def _guard_tonnes(x):
+    return x
+
+
+@_guard_tonnes.defjvp
+def _guard_tonnes_jvp(primals, tangents):
+    raise PathwiseGradientError(_PATHWISE_T_MSG)
+
+
 def _no_pathwise_gradient(params: FlowParams) -> FlowParams:
     """Pass n and m through an identity whose derivative rule raises, so that
     differentiating the automaton in its parameters fails loudly, not with 0."""
@@ -291,8 +315,11 @@ def run_period(
         state: the state before the period (``state.period`` is its index).
         tonnes: tonnes scheduled per drawpoint this period (D,).
         params: the rule parameters; ``params.order`` is the processing order of
-            the period's voids (``"sweep"``, the default, or ``"sequential"``), the
-            same model in either backend.
+            the period's voids (``"sweep"`` or ``"sequential"``, the default), the
+            same model in either backend; ``params.draw_count="bernoulli"`` draws
+            a random whole number of cells with the tonnes as its mean (before
+            either backend runs, from its own stream of ``key``; see
+            :mod:`jaxcave.flow._count`).
         key: the run's key; the period uses ``fold_in(key, state.period)`` and sweep
             (order ``"sweep"``) or round (``"sequential"``) ``s`` of it
             ``fold_in(that, s)``, so any period replays from its state.
@@ -311,14 +338,21 @@ def run_period(
     state, tonnes, params = check_period_inputs(state, tonnes, params)
     geo = state.geometry
     params = _no_pathwise_gradient(params)
+    dt = state.parcel_density.dtype
+    sscore = jnp.zeros((geo.n_drawpoints,), dt)
+    if params.draw_count == "bernoulli":
+        # the count is drawn here, before either backend: the kernel then owes
+        # N whole cells and no new tonnes (jaxcave.flow._count)
+        state, sscore = draw_bernoulli_count(state, _guard_tonnes(tonnes), key)
+        tonnes = jnp.zeros_like(tonnes)
     if resolve_backend(backend) == "native":
         # params (order included) go to the native kernel unchanged
         st, acc, s, moves = run_period_native(state, tonnes, params, key=key)
-        return _finish(st, acc, s, moves)
+        return _finish(st, acc, s, moves, sscore)
     kp = jax.random.fold_in(key, state.period)
     acc0 = _start_accumulators(state, tonnes)
     if params.order == "sequential":
-        return _finish(*run_period_sequential(geo, params, state, acc0, kp))
+        return _finish(*run_period_sequential(geo, params, state, acc0, kp), sscore)
 
     def sweep_body(_, carry):
         st, acc, s, moves, prog = carry
@@ -333,7 +367,7 @@ def run_period(
 
     init = (state, acc0, jnp.int32(0), jnp.int32(0), jnp.asarray(True))
     st, acc, s, moves, _ = lax.while_loop(lambda c: c[4], chunk, init)
-    return _finish(st, acc, s, moves)
+    return _finish(st, acc, s, moves, sscore)
 
 
 def _start_accumulators(state: FlowState, tonnes):
@@ -354,7 +388,7 @@ def _start_accumulators(state: FlowState, tonnes):
     )
 
 
-def _finish(st: FlowState, acc, s, moves) -> tuple[FlowState, PeriodRecord]:
+def _finish(st: FlowState, acc, s, moves, sscore) -> tuple[FlowState, PeriodRecord]:
     with_t = acc["tonnes"] > 0
     safe = jnp.where(with_t, acc["tonnes"], 1.0)
     rec = PeriodRecord(
@@ -367,6 +401,7 @@ def _finish(st: FlowState, acc, s, moves) -> tuple[FlowState, PeriodRecord]:
         exhausted=acc["owed"] >= 0.5 * acc["ref"],
         sweeps=s,
         moves=moves,
+        schedule_score=sscore,
     )
     st = eqx.tree_at(
         lambda x: (x.owed, x.ref_tonnes, x.period),

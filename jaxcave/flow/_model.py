@@ -16,11 +16,21 @@ import numpy as np
 
 from .._validate import is_concrete as _concrete
 
-__all__ = ["BlockModel", "Drawpoints", "FlowParams", "ORDERS", "make_schedule"]
+__all__ = [
+    "BlockModel",
+    "DRAW_COUNTS",
+    "Drawpoints",
+    "FlowParams",
+    "ORDERS",
+    "make_schedule",
+]
 
 #: Processing orders of the voids of a period (docs/flow.md, "Processing order");
 #: ``FlowParams`` defaults to ``"sequential"``.
 ORDERS = ("sweep", "sequential")
+#: How a period's scheduled tonnes become whole cells (``FlowParams.draw_count``;
+#: docs/flow.md, "Gradients with respect to the schedule"); default ``"nearest"``.
+DRAW_COUNTS = ("nearest", "bernoulli")
 
 
 #: Largest n of Eq. 4 accepted (thesis 2.5.1: 3-10 on 2 m cells). At n = 100 a
@@ -69,6 +79,14 @@ class FlowParams(eqx.Module):
             ``score=True``. The trajectory is the same for the same key either
             way; what the score costs on the mine grid, per kernel, is measured
             in docs/performance.md.
+        draw_count: how a period's tonnes owed become whole cells (static):
+            ``"nearest"`` (default: a drawpoint draws while it owes at least half
+            a cell, the remainder carried to the next period, so every output is
+            piecewise constant in the tonnes) or ``"bernoulli"`` (the count is
+            ``floor(x) + Bernoulli(x - floor(x))``, ``x`` the tonnes owed over
+            the tonnes of the drawpoint's next cell: its mean is the tonnes, and
+            the expected outputs are differentiable in them, see
+            :func:`~jaxcave.flow.schedule_grad`). Same key, same run in either.
     """
 
     n: jax.Array
@@ -76,6 +94,7 @@ class FlowParams(eqx.Module):
     threshold: int = eqx.field(static=True, default=1)
     order: str = eqx.field(static=True, default="sequential")
     score: bool = eqx.field(static=True, default=False)
+    draw_count: str = eqx.field(static=True, default="nearest")
 
     def __init__(
         self,
@@ -85,6 +104,7 @@ class FlowParams(eqx.Module):
         order: str = "sequential",
         *,
         score: bool = False,
+        draw_count: str = "nearest",
     ):
         dt = _float_dtype()
         self.n = jnp.asarray(n, dt) if _concrete(n) else n
@@ -92,6 +112,7 @@ class FlowParams(eqx.Module):
         self.threshold = int(threshold)
         self.order = order
         self.score = bool(score) if isinstance(score, np.bool_) else score
+        self.draw_count = draw_count
 
     def __check_init__(self):
         for name, top in (("n", MAX_N), ("m", MAX_M)):
@@ -119,6 +140,12 @@ class FlowParams(eqx.Module):
             raise ValueError(
                 f"FlowParams.score={self.score!r}: expected True or False (whether "
                 "a period accumulates FlowState.score)"
+            )
+        if not isinstance(self.draw_count, str) or self.draw_count not in DRAW_COUNTS:
+            raise ValueError(
+                f"FlowParams.draw_count={self.draw_count!r}: expected one of "
+                f"{', '.join(repr(c) for c in DRAW_COUNTS)} (how a period's tonnes "
+                "become whole cells)"
             )
 
 

@@ -84,28 +84,46 @@ def _step_donated(state, tonnes, params, key, backend, batched=False):
     return eqx.combine(mine, kept), rec
 
 
-def log_capacity_for(block_model: BlockModel, schedule: np.ndarray) -> int:
+def log_capacity_for(
+    block_model: BlockModel, schedule: np.ndarray, draw_count: str = "nearest"
+) -> int:
     """An upper bound on the cells a schedule can extract (size of the origin log).
 
-    With draws rounded to the nearest cell, a drawpoint draws at most
-    ``floor(total / t_min + 1/2)`` cells, ``t_min`` the lightest cell; and no
-    schedule extracts more cells than the block model's granular cells (each
-    cell leaves once), so the log never exceeds the cave whatever the tonnes.
+    With draws rounded to the nearest cell (``draw_count="nearest"``), a
+    drawpoint draws at most ``floor(total / t_min + 1/2)`` cells, ``t_min`` the
+    lightest cell. With the Bernoulli count (``"bernoulli"``) a period may owe up
+    to one cell more than its tonnes, and a drawpoint's carry is at least minus
+    half a cell, so it draws at most ``(total + (1.5 P + 1) t_max) / t_min``
+    cells over P periods. No schedule extracts more cells than the block
+    model's granular cells (each cell leaves once), so the log never exceeds the
+    cave whatever the tonnes.
     """
     gran = np.asarray(block_model.granular)
     n_gran = int(gran.sum())
-    t_min = float(np.asarray(block_model.cell_tonnes)[gran].min())
+    t = np.asarray(block_model.cell_tonnes)[gran]
+    t_min = float(t.min())
+    sched = np.asarray(schedule, float)
     with np.errstate(over="ignore"):
-        per_dp = np.floor(np.asarray(schedule, float).sum(axis=0) / t_min + 0.5) + 1
+        if draw_count == "bernoulli":
+            extra = (1.5 * sched.shape[0] + 1.0) * float(t.max())
+            per_dp = np.floor((sched.sum(axis=0) + extra) / t_min) + 1
+        elif draw_count == "nearest":
+            per_dp = np.floor(sched.sum(axis=0) / t_min + 0.5) + 1
+        else:
+            raise ValueError(
+                f"draw_count={draw_count!r}: expected 'nearest' or 'bernoulli'"
+            )
     return int(min(float(per_dp.sum()), n_gran)) + 1
 
 
-def _fit_log(state: FlowState, block_model: BlockModel, sched, batched: bool):
+def _fit_log(
+    state: FlowState, block_model: BlockModel, sched, batched: bool, draw_count
+):
     """A state whose extraction log can hold ``sched`` on top of what it logged:
     grown (entries -1) when it was built for a shorter schedule."""
     done = int(np.max(np.asarray(state.log_count)))
     need = min(
-        done + log_capacity_for(block_model, sched),
+        done + log_capacity_for(block_model, sched, draw_count),
         int(np.asarray(block_model.granular).sum()) + 1,
     )
     L = state.geometry.log_capacity
@@ -161,11 +179,10 @@ def simulate(
     backend = resolve_backend(backend)
     fresh = state is None
     if fresh:
-        state = init_state(
-            block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
-        )
+        cap = log_capacity_for(block_model, sched, params.draw_count)
+        state = init_state(block_model, drawpoints, log_capacity=cap)
     else:
-        state = _fit_log(state, block_model, sched, batched=False)
+        state = _fit_log(state, block_model, sched, False, params.draw_count)
     dt = state.parcel_density.dtype
     records = []
     bar = tqdm(
@@ -239,9 +256,8 @@ def simulate_ensemble(
     step, keys, R_pad = _ensemble_step(backend, mesh, keys)
     own = states is None  # our own buffers may be donated to the next period
     if own:
-        st0 = init_state(
-            block_model, drawpoints, log_capacity=log_capacity_for(block_model, sched)
-        )
+        cap = log_capacity_for(block_model, sched, params.draw_count)
+        st0 = init_state(block_model, drawpoints, log_capacity=cap)
         # the parcel tables stay one copy, shared by every replicate
         states = batch_states(st0, R_pad)
     else:
@@ -252,7 +268,7 @@ def simulate_ensemble(
                 f"states: expected a leading replicate axis of {R} (one per key), "
                 f"got {sorted(lead)}"
             )
-        states = _fit_log(states, block_model, sched, batched=True)
+        states = _fit_log(states, block_model, sched, True, params.draw_count)
         if R_pad != R:  # padded like the keys: repeating the first replicates
             states = _map_batched(lambda x: pad_batch(x, R_pad)[0], states)
     if step is not _run_period_vmap:
