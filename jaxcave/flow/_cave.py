@@ -860,12 +860,13 @@ def _period_vmap(states, caves, mask, tonnes, params, spec, keys, backend):
 
 
 def prepare_cave(block_model, drawpoints, schedule, spec, *, shapes=None,
-                 solid=None, fresh=True):  # fmt: skip
+                 solid=None, fresh=True, draw_count="nearest"):  # fmt: skip
     """Check a cave run's inputs and make its initial states.
 
     The log capacity covers every cell that may join the flow (the shapes, and
     with propagation every cell above a caved one), so a run in chunks makes its
-    states once from the whole schedule.
+    states once from the whole schedule; ``draw_count``: the runs'
+    ``FlowParams.draw_count`` (the Bernoulli count may draw more cells).
 
     Returns:
         ``(schedule (P, D), shapes or None, FlowState, CaveState)``; the states
@@ -919,7 +920,7 @@ def prepare_cave(block_model, drawpoints, schedule, spec, *, shapes=None,
         return sched, shapes, None, None
     # the origin log must hold the cells that may join, too
     tmp = eqx.tree_at(lambda b: b.cave, block_model, jnp.asarray(gran | can))
-    cap = log_capacity_for(tmp, sched)
+    cap = log_capacity_for(tmp, sched, draw_count)
     st0 = init_state(block_model, drawpoints, log_capacity=cap)
     return sched, shapes, st0, init_cave_state(st0, solid)
 
@@ -966,7 +967,7 @@ def simulate_cave(
     backend = resolve_backend(backend)
     sched, shapes, st, cv = prepare_cave(
         block_model, drawpoints, schedule, spec, shapes=shapes, solid=solid,
-        fresh=start is None,
+        fresh=start is None, draw_count=params.draw_count,
     )  # fmt: skip
     if start is not None:
         st, cv = start
@@ -1006,7 +1007,7 @@ def simulate_cave_ensemble(
         raise ValueError(f"keys: expected at least one replicate, got {keys.shape}")
     sched, shapes, st0, cv0 = prepare_cave(
         block_model, drawpoints, schedule, spec, shapes=shapes, solid=solid,
-        fresh=start is None,
+        fresh=start is None, draw_count=params.draw_count,
     )  # fmt: skip
     if start is None:
         initial = record_cave(st0, cv0, 0, 0, 0, True)

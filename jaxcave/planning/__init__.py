@@ -9,7 +9,10 @@
 - Laubscher's dilution entry and draw control factor (Eqs. 2.5-2.6);
 - Kvapil's opening (Eq. 2.1), the ellipsoid diameter (Eq. 2.2), the friction angle
   from Cu (Eq. 2.3), the interaction diameter (Eq. 2.4);
-- hang-up indicators (3.3): D/d and the drawbell volume ratio as risk levels.
+- hang-up indicators (3.3): D/d and the drawbell volume ratio as risk levels;
+- schedule optimisation (:func:`optimize_schedule`, :class:`MetalValue`): projected
+  stochastic gradient steps on the expected outcome of the flow
+  (:func:`jaxcave.flow.schedule_grad`).
 
 Numeric relations are pure JAX functions (jit, vmap, grad); arguments are checked
 against each relation's validity range (``ValueError`` naming the argument, value
@@ -58,6 +61,13 @@ from ._hangup import (
     opening_ratio,
     risk_names,
 )
+from ._optimize import (
+    MetalValue,
+    ScheduleOptimisation,
+    evaluate_schedule,
+    optimize_schedule,
+    project_schedule,
+)
 from ._uniformity import (
     GAMMA,
     UniformityDERow,
@@ -77,12 +87,14 @@ __all__ = [
     "KVAPIL_RATIO",
     "KVAPIL_WIDTH_PER_D50",
     "LIMIT_NAMES",
+    "MetalValue",
     "ORE_PASS_RATIO",
     "SWELL_FACTORS",
     "AbstractStrategy",
     "DrawControl",
     "DrawControlState",
     "DrawInfo",
+    "ScheduleOptimisation",
     "Scheduled",
     "Sequenced",
     "Uniform",
@@ -95,6 +107,7 @@ __all__ = [
     "draw_rule",
     "drawbell_volume_ratio",
     "ellipsoid_diameter",
+    "evaluate_schedule",
     "friction_angle_from_cu",
     "hangup_risk_level",
     "init_draw_control",
@@ -109,7 +122,9 @@ __all__ = [
     "neighbours_within",
     "open_periods_from_schedule",
     "opening_ratio",
+    "optimize_schedule",
     "plan_schedule",
+    "project_schedule",
     "risk_names",
     "swell_factor",
     "table1_fit",
