@@ -344,3 +344,38 @@ def test_pathwise_gradient_in_the_tonnes_raises_naming_schedule_grad():
 
     with pytest.raises(flow.PathwiseGradientError, match="schedule_grad"):
         jax.grad(f)(jnp.asarray(sched[0]))
+
+
+@pytest.mark.slow  # 5x the replicates, both orders: a tighter check of the same slopes
+@pytest.mark.parametrize("order", ["sequential", "sweep"])
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_schedule_grad_many_replicates(backend, order):
+    bm, dps, c, sched = _mine()
+    n = 5 * R
+    prm = flow.FlowParams(1.0, 0.0, order=order, draw_count="bernoulli")
+    st0 = flow.batch_states(flow.init_state(bm, dps, log_capacity=LOG), n)
+    keys = jax.random.split(jax.random.key(21), n)
+    _, g, se = flow.schedule_grad(
+        _total_waste, prm, keys, bm, dps, sched, states=st0, backend=backend
+    )
+    k2 = jax.random.split(jax.random.key(22), n)
+    hh = 0.25 * c
+
+    def losses(s):
+        st, h = flow.simulate_ensemble(
+            bm, dps, s, prm, keys=k2, states=st0, progress=False, backend=backend
+        )
+        ax = (flow.replicate_axes(st), 0)
+        return np.asarray(jax.vmap(_total_waste, in_axes=ax)(st, h))
+
+    for p, d in itertools.product(range(2), range(2)):
+        e = np.zeros_like(sched)
+        e[p, d] = hh
+        diff = (losses(sched + e) - losses(sched - e)) / (2 * hh)
+        fd, se_fd = diff.mean(), diff.std(ddof=1) / np.sqrt(n)
+        tol = K_SE * np.hypot(float(se[p, d]), se_fd)
+        assert abs(float(g[p, d]) - fd) < tol, (p, d, float(g[p, d]), fd, tol)
+        # wrong sign, doubled and halved all fail at these replicates
+        for f in (-1.0, 2.0, 0.5):
+            tol_f = K_SE * np.hypot(abs(f) * float(se[p, d]), se_fd)
+            assert abs(f * float(g[p, d]) - fd) > tol_f, (p, d, f, "no power")
