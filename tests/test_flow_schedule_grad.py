@@ -163,6 +163,22 @@ def test_schedule_grad_runs_the_estimate(column_runs):
     np.testing.assert_allclose(float(m), float(m2), rtol=1e-12)
 
 
+@pytest.mark.slow  # plumbing, but a compile per batch shape and a Python loop
+@_needs_native
+def test_schedule_grad_batches_and_python_losses_give_the_same_estimate():
+    bm, dps, c = _columns()
+    keys = jax.random.split(jax.random.key(8), 200)
+    run = dict(backend="native")
+    ref = flow.schedule_grad(_waste, BERN, keys, bm, dps, CELLS * c, **run)
+    got = flow.schedule_grad(_waste, BERN, keys, bm, dps, CELLS * c,
+                             batch_size=100, vmap_loss=False, **run)  # fmt: skip
+    for a, b in zip(ref, got, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12)
+    with pytest.raises(ValueError, match=r"loss returned shape \(2,\)"):
+        flow.schedule_grad(lambda st, h: h.tonnes[0], BERN, keys, bm, dps,
+                           CELLS * c, **run)  # fmt: skip
+
+
 def test_count_distribution_chi_square_and_exact_score(column_runs):
     backend, bm, dps, c, keys, st, h = column_runs
     N = np.asarray(h.cells)  # (R, P, D): the columns never block, so cells = count
