@@ -4,9 +4,10 @@
 ``jaxcave demo`` runs the bundled example scenario; ``jaxcave check`` validates a
 scenario without running it; ``jaxcave init DIR`` copies the bundled scenario as a
 template; ``jaxcave calibrate {stress,bccm,travel,flow}`` runs the calibrations;
-``jaxcave datasets`` lists the bundled data. Bad input prints one line naming the
-file, field and value and exits with status 2 (no traceback); outputs appear only
-complete (``jaxcave.runner``).
+``jaxcave datasets`` lists the bundled data; ``jaxcave optimize SCENARIO``
+optimises a scenario's draw schedule (:mod:`jaxcave._cli_optimize`). Bad input
+prints one line naming the file, field and value and exits with status 2 (no
+traceback); outputs appear only complete (``jaxcave.runner``).
 """
 
 from __future__ import annotations
@@ -657,6 +658,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("scenario", metavar="SCENARIO.toml")
     p.set_defaults(func=_cmd_check)
+
+    from ._cli_optimize import add_optimize_parser
+
+    add_optimize_parser(sub, _nonneg_int, _SEED_MAX, _add_force)
 
     p = sub.add_parser(
         "init",

@@ -17,7 +17,16 @@ RUNNER = Path(__file__).resolve().parents[1] / "jaxcave" / "runner"
 # the stages in pipeline order, each with its modules (docs/runner.md)
 LAYERS = (
     ("base", ("_errors", "_reader")),
-    ("parse", ("_coupling_spec", "_cave_spec", "_draw_control_spec", "_scenario")),
+    (
+        "parse",
+        (
+            "_coupling_spec",
+            "_cave_spec",
+            "_draw_control_spec",
+            "_optimize_spec",
+            "_scenario",
+        ),
+    ),
     (
         "inputs",
         (
@@ -44,7 +53,7 @@ LAYERS = (
             "_outputs",
         ),
     ),
-    ("run", ("_run", "_calibrate_flow", "__init__")),
+    ("run", ("_run", "_calibrate_flow", "_optimize", "__init__")),
 )
 STAGE = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}
 # the reading order: within a stage, a module imports only those listed before it

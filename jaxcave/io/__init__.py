@@ -35,6 +35,7 @@ from ._netcdf import read_netcdf as read_netcdf, write_netcdf as write_netcdf
 from ._schedule import (
     DrawScheduleTable as DrawScheduleTable,
     read_schedule_csv as read_schedule_csv,
+    write_schedule_csv as write_schedule_csv,
 )
 from ._table import InputError as InputError
 from ._writers import (
@@ -55,6 +56,7 @@ __all__ = [
     "read_drawpoints_csv",
     "DrawScheduleTable",
     "read_schedule_csv",
+    "write_schedule_csv",
     "InputError",
     "MarkerTable",
     "RecoveryTable",

@@ -16,6 +16,7 @@ one row per drawpoint with its name and the tonnes of each period::
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
@@ -47,6 +48,7 @@ class DrawScheduleTable:
             a (period, drawpoint) pair absent from a long-form file is 0.
         days: ``(n_periods,)`` days per period, or None when the file has none.
         path: the file it was read from.
+        form: ``"long"`` or ``"wide"``, the form it was read in.
     """
 
     periods: tuple[str, ...]
@@ -54,6 +56,7 @@ class DrawScheduleTable:
     tonnes: np.ndarray
     days: np.ndarray | None = None
     path: str = ""
+    form: str = "long"
 
 
 def read_schedule_csv(
@@ -103,7 +106,58 @@ def read_schedule_csv(
         form = "long" if len(hits) >= 2 else "wide"
     if form == "long":
         return _read_long(table, known)
-    return _read_wide(table, known)
+    return dataclasses.replace(_read_wide(table, known), form="wide")
+
+
+def write_schedule_csv(
+    path: str | Path,
+    periods: Sequence[str],
+    drawpoints: Sequence[str],
+    tonnes,
+    days=None,
+    *,
+    form: Literal["long", "wide"] = "long",
+) -> Path:
+    """Write a draw schedule that :func:`read_schedule_csv` reads back bit for bit
+    (floats written with ``repr``).
+
+    Args:
+        path: the output CSV.
+        periods: period labels (the long form's ``period`` column).
+        drawpoints: drawpoint names, the columns of ``tonnes``.
+        tonnes: ``(n_periods, n_drawpoints)`` tonnes, finite and >= 0.
+        days: ``(n_periods,)`` days per period or None (required by the wide form,
+            whose header cells are the days of each period).
+        form: ``"long"`` (``period,drawpoint,tonnes[,days]``) or ``"wide"``
+            (MassFlow's ``DPName,days...`` with one row per drawpoint).
+    """
+    t = np.asarray(tonnes, float)
+    P, D = len(periods), len(drawpoints)
+    if t.shape != (P, D):
+        raise ValueError(
+            f"tonnes: shape {t.shape}; expected (periods, drawpoints) = {(P, D)}"
+        )
+    if not np.all(np.isfinite(t) & (t >= 0)):
+        raise ValueError("tonnes: expected finite values >= 0")
+    if form not in ("long", "wide"):
+        raise ValueError(f"form={form!r}: expected 'long' or 'wide'")
+    if form == "wide" and days is None:
+        raise ValueError("form='wide': needs the days of each period (days=)")
+    d = None if days is None else np.asarray(days, float)
+    path = Path(path)
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f, lineterminator="\n")
+        if form == "wide":
+            w.writerow(["DPName", *(repr(float(x)) for x in d)])
+            for j, name in enumerate(drawpoints):
+                w.writerow([name, *(repr(float(t[p, j])) for p in range(P))])
+            return path
+        w.writerow(["period", "drawpoint", "tonnes"] + ([] if d is None else ["days"]))
+        for p, label in enumerate(periods):
+            for j, name in enumerate(drawpoints):
+                row = [label, name, repr(float(t[p, j]))]
+                w.writerow(row + ([] if d is None else [repr(float(d[p]))]))
+    return path
 
 
 def _check_tonnes(

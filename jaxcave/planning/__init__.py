@@ -63,6 +63,7 @@ from ._hangup import (
 )
 from ._optimize import (
     MetalValue,
+    OptimiserState,
     ScheduleOptimisation,
     evaluate_schedule,
     optimize_schedule,
@@ -123,6 +124,7 @@ __all__ = [
     "open_periods_from_schedule",
     "opening_ratio",
     "optimize_schedule",
+    "OptimiserState",
     "plan_schedule",
     "project_schedule",
     "risk_names",

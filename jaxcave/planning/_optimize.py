@@ -11,8 +11,11 @@ constraints: tonnes in ``[0, max_rate]`` and, with ``fixed_production``, each
 period's total equal to the starting schedule's (the Euclidean projection onto a box
 cut by a hyperplane, found by bisection on the hyperplane's multiplier).
 
-This is the library core of issue 27 item 2; the ``jaxcave optimize`` command,
-checkpoints, HOD and uniformity constraints are not built yet.
+The ``jaxcave optimize`` command (:mod:`jaxcave.runner._optimize`) runs it on a
+scenario, with checkpoints through ``on_step`` / ``resume_from``
+(:class:`OptimiserState`: step ``s`` draws its keys from ``fold_in(key, s)`` only,
+so a resumed run repeats the uninterrupted one bit for bit). HOD limits and the
+uniformity band are not constraints of this optimiser.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from .. import flow
 
 __all__ = [
     "MetalValue",
+    "OptimiserState",
     "ScheduleOptimisation",
     "evaluate_schedule",
     "optimize_schedule",
@@ -109,6 +113,28 @@ class ScheduleOptimisation:
     grad_norm: np.ndarray
 
 
+@dataclasses.dataclass(frozen=True)
+class OptimiserState:
+    """Where :func:`optimize_schedule` stands after ``step`` steps (what a
+    checkpoint holds).
+
+    Attributes:
+        step: steps done.
+        schedule: the projected tonnes after them ``(P, D)`` (numpy float).
+        opt_state: the optax state (a pytree of arrays).
+        initial: the projected starting schedule ``(P, D)``.
+        objective, objective_se, grad_norm: per step done ``(step,)``.
+    """
+
+    step: int
+    schedule: np.ndarray
+    opt_state: object
+    initial: np.ndarray
+    objective: np.ndarray
+    objective_se: np.ndarray
+    grad_norm: np.ndarray
+
+
 def project_schedule(y, upper, totals=None, iters: int = 100):
     """Euclidean projection of tonnes ``y`` (P, D) onto ``0 <= t <= upper`` and,
     with ``totals`` (P,), ``sum_d t_pd = totals_p``.
@@ -177,6 +203,8 @@ def optimize_schedule(
     optimizer: optax.GradientTransformation | None = None,
     backend: str = "jax",
     progress: bool | None = None,
+    on_step: Callable[[OptimiserState], None] | None = None,
+    resume_from: OptimiserState | None = None,
 ) -> ScheduleOptimisation:
     """Maximise ``E[objective]`` over the schedule's tonnes by projected stochastic
     gradient steps (module docstring).
@@ -205,6 +233,11 @@ def optimize_schedule(
             the gradient of the *negative* objective: optax minimises).
         backend: flow backend.
         progress: tqdm bar over steps.
+        on_step: called with the :class:`OptimiserState` after every step (e.g.
+            to write a checkpoint every K steps).
+        resume_from: a state an earlier call with the same arguments handed to
+            ``on_step``: the steps continue from it, with the same result as
+            the uninterrupted call.
 
     Returns:
         :class:`ScheduleOptimisation`; evaluate ``schedule`` on fresh keys to
@@ -245,9 +278,32 @@ def optimize_schedule(
     with jax.numpy_dtype_promotion("standard"):
         opt_state = optimizer.init(x)
     means, ses, norms = [], [], []
+    first = 0
+    if resume_from is not None:
+        r = resume_from
+        if not (0 <= r.step <= int(steps)) or np.shape(r.schedule) != t0.shape:
+            raise ValueError(
+                f"resume_from: step {r.step} of schedule shape "
+                f"{np.shape(r.schedule)}; expected a step in 0..{int(steps)} of a "
+                f"{t0.shape} schedule"
+            )
+        if not np.array_equal(r.initial, initial):
+            raise ValueError(
+                "resume_from: its starting schedule differs from this call's; "
+                "expected a state of a call with the same schedule and limits"
+            )
+        first, x = int(r.step), jnp.asarray(r.schedule)
+        opt_state = jax.tree.unflatten(
+            jax.tree.structure(opt_state),
+            [jnp.asarray(v) for v in jax.tree.leaves(r.opt_state)],
+        )
+        means, ses = list(r.objective), list(r.objective_se)
+        norms = list(r.grad_norm)
     for s in tqdm(
-        range(int(steps)),
+        range(first, int(steps)),
         desc="schedule steps",
+        initial=first,
+        total=int(steps),
         disable=None if progress is None else not progress,
     ):
         keys = jax.random.split(jax.random.fold_in(key, s), int(replicates))
@@ -266,6 +322,18 @@ def optimize_schedule(
             updates, opt_state = optimizer.update(-g, opt_state, x)
             x = optax.apply_updates(x, updates)
         x = jnp.asarray(project_schedule(np.asarray(x), upper, totals))
+        if on_step is not None:
+            on_step(
+                OptimiserState(
+                    step=s + 1,
+                    schedule=np.asarray(x),
+                    opt_state=opt_state,
+                    initial=initial,
+                    objective=np.asarray(means),
+                    objective_se=np.asarray(ses),
+                    grad_norm=np.asarray(norms),
+                )
+            )
     return ScheduleOptimisation(
         schedule=np.asarray(x),
         initial=initial,

@@ -20,7 +20,8 @@ or an earlier stage; ``tests/test_runner_layers.py`` checks it, and
 - simulate: ``_checkpoint``, ``_simulate`` (:func:`simulate_scenario`);
 - report: ``_report``, ``_figures``, ``_cave_report``, ``_draw_control_report``,
   ``_outputs`` (:func:`write_outputs`);
-- run: ``_run`` (:func:`run`).
+- run: ``_run`` (:func:`run`), ``_calibrate_flow``, ``_optimize``
+  (:func:`optimize_scenario`, ``jaxcave optimize``).
 """
 
 from ._coupling_spec import (
@@ -36,6 +37,11 @@ from ._inputs import (
     FlowInputs as FlowInputs,
     build_inputs as build_inputs,
 )
+from ._optimize import (
+    OptimizeOutput as OptimizeOutput,
+    optimize_scenario as optimize_scenario,
+)
+from ._optimize_spec import OptimizeSpec as OptimizeSpec
 from ._outputs import (
     DRAWPOINT_SUMMARY as DRAWPOINT_SUMMARY,
     REPLICATE_REPORT as REPLICATE_REPORT,
@@ -81,6 +87,9 @@ __all__ = [
     "SUMMARY",
     "RunResult",
     "coupling_note",
+    "OptimizeOutput",
+    "OptimizeSpec",
+    "optimize_scenario",
     "run",
     "run_fields",
     "simulate_scenario",

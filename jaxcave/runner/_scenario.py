@@ -21,6 +21,7 @@ from ._cave_spec import CaveScenario, parse_cave
 from ._coupling_spec import CouplingSpec, parse_coupling
 from ._draw_control_spec import DrawControlSpec, parse_draw_control
 from ._errors import ScenarioError
+from ._optimize_spec import OptimizeSpec, parse_optimize
 from ._reader import _Reader
 
 __all__ = [
@@ -92,6 +93,8 @@ class Scenario:
         cell_size_m: ``[block_model] cell_size_m``, the edge (m) of the cubic
             flow cells; blocks that do not fit them (non-cubic, sub-blocks across
             cells) are split into them by volume. None: the blocks' own size.
+        optimize: the validated ``[optimize]`` table (:class:`OptimizeSpec`,
+            read by ``jaxcave optimize`` only), or None.
     """
 
     path: Path
@@ -132,6 +135,7 @@ class Scenario:
     decimal: str | None = None
     waste_grades: tuple[tuple[str | None, str, float], ...] = ()
     cell_size_m: float | None = None
+    optimize: OptimizeSpec | None = None
 
     def input_files(self) -> dict[str, Path]:
         """The files the run reads, by role (the scenario file included)."""
@@ -188,8 +192,9 @@ _SCHEMA: dict[str, frozenset[str]] = {
     "coupling": frozenset(),  # _coupling_spec.parse_coupling
     "draw_control": frozenset(),  # _draw_control_spec.parse_draw_control
     "cave": frozenset(),  # _cave_spec.parse_cave
+    "optimize": frozenset(),  # _optimize_spec.parse_optimize
 }
-_SECTIONS = ("coupling", "draw_control", "cave")
+_SECTIONS = ("coupling", "draw_control", "cave", "optimize")
 _REQUIRED = ("inputs", "block_model", "flow", "dilution")
 
 
@@ -358,6 +363,7 @@ def load_scenario(path: str | Path) -> Scenario:
         cell_size_m=r.number("block_model", "cell_size_m", None, gt=0.0),
         **sparse,
         cave=cave,
+        optimize=parse_optimize(path, data.get("optimize")),
     )
 
 
