@@ -34,6 +34,7 @@ EXPERIMENTS = (
     "cave_and_markers",
     "mine_scale",
     "draw_strategies",
+    "schedule_optimisation",
 )
 #: name -> (text the failure's output must contain, why): a known failure with a fix
 #: on its way. Anything else that fails, fails CI.

@@ -246,7 +246,13 @@ def _load(path: Path, template, run: dict):
 
 @dataclasses.dataclass(frozen=True)
 class OptimizeOutput:
-    """What :func:`optimize_scenario` wrote: the folder and the result."""
+    """What :func:`optimize_scenario` wrote.
+
+    Attributes:
+        folder: the output folder.
+        schedule_file: the optimised schedule in it (the scenario's form).
+        result: the :class:`jaxcave.planning.ScheduleOptimisation`.
+    """
 
     folder: Path
     schedule_file: Path
