@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 
 __all__ = ["add_optimize_parser"]
@@ -27,6 +28,10 @@ def _cmd_optimize(args) -> int:
         resume=args.resume,
         force=args.force,
     )
+    from .runner._optimize import resplit_notes
+
+    for note in resplit_notes(sc):
+        print(f"jaxcave: note: {note}", file=sys.stderr)
     res = out.result
     print(
         f"objective (ensemble mean of each step's fresh keys): step 0 "

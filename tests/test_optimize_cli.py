@@ -144,3 +144,11 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
         assert (Path(part.folder) / name).read_bytes() == (
             Path(whole.folder) / name
         ).read_bytes()
+
+
+def test_a_resplitting_strategy_is_noted(tmp_path):
+    path = _copy(tmp_path, '[draw_control]\nstrategy = "uniform"\n')
+    (note,) = _optimize.resplit_notes(runner.load_scenario(path))
+    assert "re-splits" in note and 'strategy = "schedule"' in note
+    plain = _copy(tmp_path / "p", "[draw_control]\nmax_rate_t = 185.0\n")
+    assert _optimize.resplit_notes(runner.load_scenario(plain)) == []

@@ -492,6 +492,8 @@ COMMANDS = {
                        "jaxcave.comminution.compare_bccm_models"),
     "calibrate travel": (lambda tp, sc: ["calibrate", "travel"],
                          "jaxcave.comminution.fit_r50"),
+    "optimize": (lambda tp, sc: ["optimize", sc, "--no-progress"],
+                 "jaxcave.runner._optimize.optimize_inputs"),
 }  # fmt: skip
 
 

@@ -40,6 +40,7 @@ __all__ = [
     "OPTIMIZE_SUMMARY",
     "ScenarioObjective",
     "optimize_inputs",
+    "resplit_notes",
     "optimize_scenario",
     "scenario_objective",
 ]
@@ -244,6 +245,18 @@ def _load(path: Path, template, run: dict):
     )
 
 
+def resplit_notes(scenario: Scenario) -> list[str]:
+    """What a run of the written schedule under this scenario would change."""
+    dc = scenario.draw_control
+    if dc is None or dc.strategy == "schedule":
+        return []
+    return [
+        f"[draw_control] strategy {dc.strategy!r} re-splits each period's tonnes "
+        "when jaxcave run reads the written schedule; to draw it as optimised, "
+        'run it with strategy = "schedule"'
+    ]
+
+
 @dataclasses.dataclass(frozen=True)
 class OptimizeOutput:
     """What :func:`optimize_scenario` wrote.
@@ -359,6 +372,7 @@ def optimize_scenario(
             },
             "draw_count": "bernoulli (during the optimisation; jaxcave run draws "
             "the nearest whole cell count)",
+            "notes": resplit_notes(scenario),
             "resumed_from_step": None if resume_from is None else resume_from.step,
             "input_sha256": scenario.input_sha256(),
             "run_time_s": time.perf_counter() - start,
