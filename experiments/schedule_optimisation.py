@@ -1,18 +1,20 @@
 """Draw-schedule optimisation on the bundled demo, judged on held-out keys.
 
-python experiments/schedule_optimisation.py          # about 5-10 min on 2 cores
+python experiments/schedule_optimisation.py          # a few minutes on 2 cores
 python experiments/schedule_optimisation.py --quick  # CI: fewer steps, replicates
 
 The demo's schedule is optimised by :func:`jaxcave.runner._optimize.optimize_inputs`
 (what ``jaxcave optimize`` runs: projected adam steps on score-function gradients
 under the Bernoulli cell count, each period's production and the box kept) for
 an illustrative objective (Cu at 9000 per tonne of metal, 1 % discount per
-period, 20 per tonne of waste drawn). Four schedules are then simulated:
+period, 20 per tonne of waste drawn). Six schedules are then simulated:
 ``scenario`` (the demo's, the optimiser's start), ``uniform`` (each period's
 total split equally over the drawpoints), ``optimised`` and
-``optimised_from_uniform`` (the same optimisation started from ``uniform``), on
-two key sets:
-``optimisation`` (the keys of the optimiser's last step) and ``held_out`` (keys
+``optimised_from_uniform`` (the same optimisation started from ``uniform``), after
+the ``jaxcave optimize`` default steps and after four times as many (``_N_steps``),
+on two key sets:
+``optimisation`` (the keys of the default run's last step, which every
+optimisation here used) and ``held_out`` (keys
 from another root, never seen), each under both cell counts: ``bernoulli`` (what
 the optimiser saw) and ``nearest`` (what ``jaxcave run`` draws). A gain that
 comes only from avoiding the Bernoulli count's rounding noise shows as a gain
@@ -105,6 +107,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--long-steps", type=int, default=None, help="default 4 x steps")
     ap.add_argument("--replicates", type=int, default=None, help="per step")
     ap.add_argument("--eval", type=int, default=None, help="evaluation replicates")
     ap.add_argument("--seed", type=int, default=0)
@@ -112,7 +115,8 @@ def main():
     args = ap.parse_args()
     steps = args.steps or (4 if args.quick else SPEC.steps)
     reps = args.replicates or (16 if args.quick else SPEC.replicates)
-    n_eval = args.eval or (64 if args.quick else 256)
+    n_eval = args.eval or (64 if args.quick else 1000)
+    long = args.long_steps or 4 * steps
     t_start = time.perf_counter()
     sc = runner.load_scenario(runner.bundled_scenario_path())
     inputs = runner.build_inputs(sc)
@@ -121,21 +125,32 @@ def main():
         inputs, scenario=dataclasses.replace(sc, backend=args.backend)
     )
     objective = scenario_objective(inputs, SPEC)
-    res = optimize_inputs(inputs, key=jax.random.key(args.seed), spec=SPEC,
-                          steps=steps, replicates=reps, progress=None)  # fmt: skip
     start = np.asarray(inputs.schedule, float)
     P, D = start.shape
     uniform = np.repeat(start.sum(axis=1, keepdims=True) / D, D, axis=1)
-    # the same optimisation started from the uniform split: does it beat uniform?
-    res_u = optimize_inputs(dataclasses.replace(inputs, schedule=uniform),
-                            key=jax.random.key(args.seed), spec=SPEC, steps=steps,
-                            replicates=reps, progress=None)  # fmt: skip
+    # each optimisation runs `long` steps; its first `steps` are exactly the run
+    # of `steps` steps (step s's keys depend on s only), kept through on_step.
+    # The second starts from the uniform split: does it beat uniform?
+    runs, at = {}, {}
+    for name, s0 in (("optimised", start), ("optimised_from_uniform", uniform)):
+
+        def keep(state, name=name):
+            if state.step == steps:
+                at[name] = state.schedule
+
+        runs[name] = optimize_inputs(
+            dataclasses.replace(inputs, schedule=s0), key=jax.random.key(args.seed),
+            spec=SPEC, steps=long, replicates=reps, progress=None, on_step=keep,
+        )  # fmt: skip
     t_opt = time.perf_counter() - t_start
+    res = runs["optimised"]
     schedules = {
         "scenario": start,
         "uniform": uniform,
-        "optimised": res.schedule,
-        "optimised_from_uniform": res_u.schedule,
+        "optimised": at["optimised"],
+        "optimised_from_uniform": at["optimised_from_uniform"],
+        f"optimised_{long}_steps": res.schedule,
+        f"optimised_from_uniform_{long}_steps": runs["optimised_from_uniform"].schedule,
     }
     column_t = run_draw_columns(inputs).column_t
     last = jax.random.split(jax.random.fold_in(jax.random.key(args.seed), steps - 1),
@@ -160,8 +175,10 @@ def main():
                     "objective_mean": ot[0], "objective_ci_low": ot[2],
                     "objective_ci_high": ot[3], "draw_count": count,
                 })  # fmt: skip
-            pairs = (("optimised", "scenario"), ("optimised", "uniform"),
-                     ("optimised_from_uniform", "uniform"))  # fmt: skip
+            pairs = [(f"optimised{x}", "scenario") for x in ("", f"_{long}_steps")]
+            pairs += [(f"optimised{x}", "uniform") for x in ("", f"_{long}_steps")]
+            pairs += [(f"optimised_from_uniform{x}", "uniform")
+                      for x in ("", f"_{long}_steps")]  # fmt: skip
             for new, base in pairs:
                 a, b = per[kname, count, new], per[kname, count, base]
                 for q in ("metal", "grade", "objective", "tonnes", "de"):
@@ -181,7 +198,7 @@ def main():
     _figure(img / "schedule_optimisation.png", res, inputs, schedules)
     run_s = time.perf_counter() - t_start
     print(f"optimisation {t_opt:.0f} s, all {run_s:.0f} s")
-    _tables(rows, diffs, per, steps, reps, n_eval, args, t_opt, run_s)
+    _tables(rows, diffs, per, (steps, long), reps, n_eval, args, t_opt, run_s)
     if args.quick:
         _docs.finish_quick("schedule_optimisation")
 
@@ -197,7 +214,8 @@ def _csv(path, rows):
 
 
 def _figure(path, res, inputs, schedules):
-    change = schedules["optimised"] - schedules["scenario"]
+    long = [k for k in schedules if k.startswith("optimised_") and k[10].isdigit()][0]
+    change = schedules[long] - schedules["scenario"]
     P, D = change.shape
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
     lim = max(np.abs(change).max(), 1e-9)
@@ -209,22 +227,30 @@ def _figure(path, res, inputs, schedules):
     ax[0].set_xticks(range(P), [str(p + 1) for p in range(P)])
     ax[0].set_yticks(range(D), list(inputs.drawpoints.names))
     ax[0].set_xlabel("period")
-    ax[0].set_title("tonnes moved: optimised - scenario (t)", fontsize=9)
+    ax[0].set_title(f"tonnes moved: {long} - scenario (t)", fontsize=9)
     fig.colorbar(im, ax=ax[0], shrink=0.8)
     x = np.arange(D)
-    w = 0.27
-    for i, name in enumerate(("scenario", "optimised", "uniform")):
-        ax[1].bar(x + (i - 1) * w, schedules[name].sum(axis=0), w, label=name)
+    names = ("scenario", "optimised", long, "uniform")
+    w = 0.2
+    for i, name in enumerate(names):
+        ax[1].bar(x + (i - 1.5) * w, schedules[name].sum(axis=0), w, label=name)
     ax[1].set_xticks(x, list(inputs.drawpoints.names))
     ax[1].set_ylabel("tonnes over the six periods (t)")
     ax[1].set_title("total per drawpoint", fontsize=9)
     ax[1].legend(fontsize=7)
     s = np.arange(len(res.objective))
-    ax[2].errorbar(s, res.objective, yerr=Z * res.objective_se, fmt="o-", ms=3,
-                   capsize=2)  # fmt: skip
+    ax[2].fill_between(
+        s,
+        res.objective - Z * res.objective_se,
+        res.objective + Z * res.objective_se,
+        alpha=0.3,
+        lw=0,
+    )
+    ax[2].plot(s, res.objective, lw=1)  # fmt: skip
     ax[2].set_xlabel("step")
     ax[2].set_ylabel("objective (currency units)")
-    ax[2].set_title("objective per step, own fresh keys (95 % CI)", fontsize=9)
+    ax[2].set_title("objective per step from scenario (95 % CI)",
+                    fontsize=9)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -252,7 +278,8 @@ def _tables(rows, diffs, per, steps, reps, n_eval, args, t_opt, run_s):
     }
     setup = (
         f"bundled demo, objective Cu 9000 per t metal, 1 % discount per period, "
-        f"20 per t waste; {steps} adam steps of {reps} replicates (Bernoulli count), "
+        f"20 per t waste; {steps[0]} (the jaxcave optimize default) and {steps[1]} "
+        f"adam steps of {reps} replicates (Bernoulli count), "
         f"evaluation on {n_eval} held-out replicates ({args.backend} backend); "
         "role: predict (held_out), fit (optimisation)"
     )
