@@ -329,6 +329,10 @@ def test_score_function_estimate_validates_and_baseline_cuts_variance():
         flow.score_function_estimate(L, s, baseline="mean")
 
 
+# slow: three compilations of the period step (score on, batches, resume: 49 s in
+# the 2-worker suite); the estimator itself is checked against closed forms and
+# finite differences in the default run
+@pytest.mark.slow
 def test_expected_grad_batches_numpy_losses_and_resume_agree():
     bm, dps, sched = _small_mine()
     keys = jax.random.split(jax.random.key(2), 6)

@@ -416,7 +416,16 @@ def test_sequential_granular_bitmap_packs_sets_and_reads_like_numpy():
         np.testing.assert_array_equal(_sequential._granular(bits, p), grid >= 0)
 
 
-@pytest.mark.parametrize("threshold, m", [(1, 0.0), (1, 1.0), (2, 0.0)])
+# the default run keeps m = 1 (the d50 weights on); m = 0 at both thresholds is in
+# the slow set (about 60-90 s each in the 2-worker suite, mostly compilation)
+@pytest.mark.parametrize(
+    "threshold, m",
+    [
+        pytest.param(1, 0.0, marks=pytest.mark.slow),
+        (1, 1.0),
+        pytest.param(2, 0.0, marks=pytest.mark.slow),
+    ],
+)
 def test_sequential_granular_bitmap_tracks_the_grid(threshold, m):
     """The sequential kernel reads granularity from a bitmap that each carry
     updates in two bits. After periods with walls, surface air, gaps and waiting

@@ -112,6 +112,10 @@ SCRIPT = textwrap.dedent(
 )
 
 
+# slow: two runs of the demo compiled at once (89 s in the 2-worker suite); the
+# default run keeps the library's sharded ensemble against the unsharded one
+# (tests/test_parallel.py) and --cpu-devices's refusal after jax started (below)
+@pytest.mark.slow
 def test_four_forced_host_devices_equal_one_device(tmp_path, quiet_demo):
     from jaxcave import _cli, runner
 

@@ -121,6 +121,9 @@ class Checkpoint:
         self.path = self.dir / FILE
         self.every = every
         self.identity = identity
+        # refused here, before a run simulates anything (and again at each use:
+        # the folder may be replaced while the run goes on)
+        self._refuse_link()
 
     # ------------------------------------------------------------- the folder
     def _refuse_link(self) -> None:
