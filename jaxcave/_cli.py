@@ -860,7 +860,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--holdout-periods", type=_nonneg_int(0), default=None,
                    metavar="K", help="--history: the last K periods are held out "
                    "and predicted (default a third)")  # fmt: skip
-    p.add_argument("--fit", type=_fit_params, default=("n", "m"), metavar="n,m",
+    p.add_argument("--fit", type=_fit_params, default="n,m", metavar="n,m",
                    help="--history: the parameters fitted (default n,m)")  # fmt: skip
     p.add_argument("--m0", type=float, default=None,
                    help="--history: starting m (default: the scenario's)")  # fmt: skip
