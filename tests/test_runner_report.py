@@ -71,10 +71,21 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
         r = rows[name]
         assert float(r["column_t"]) == pytest.approx(col[d], rel=1e-14)
         t = np.asarray(res.history.tonnes)[:, :, d].sum(axis=1)  # (R,)
-        de = [
-            flow.dilution_entry(flow.replicate(res.states, i), dil, col)[d]
-            for i in range(2)
-        ]
+        # the dilution entry from the extraction log, by hand: the tonnes drawn
+        # at d before its first diluent cell, over the ore column (the column's
+        # non-diluent tonnes, summed here from the block model) and over the
+        # whole column
+        ore_d = _ore_column_t(inp, dc, d)
+        assert float(r["ore_t"]) == pytest.approx(ore_d, rel=1e-13)
+        assert ore_d < col[d]  # the fixture's column holds diluent
+        before = []
+        for i in range(2):
+            log = flow.extraction_log(flow.replicate(res.states, i))
+            mine = log["drawpoint"] == d
+            t_d, is_dil = log["tonnes"][mine], np.isin(log["material"][mine], dil)
+            before.append(t_d[: np.argmax(is_dil)].sum() if is_dil.any() else np.nan)
+        de = 100 * np.asarray(before) / ore_d
+        de_col = 100 * np.asarray(before) / col[d]
         hod = 100 * t / col[d]
         assert float(r["tonnes_mean"]) == pytest.approx(t.mean(), rel=1e-14)
         assert float(r["hod_pct_mean"]) == pytest.approx(hod.mean(), rel=1e-13)
@@ -88,8 +99,27 @@ def test_summary_matches_the_flow_outputs(idle_dp_run):
         assert float(r["dilution_entry_reached_fraction"]) == reached.mean()
         if reached.any():
             assert float(r["dilution_entry_pct_mean"]) == pytest.approx(
-                np.mean(np.asarray(de)[reached]), rel=1e-13
+                np.mean(de[reached]), rel=1e-13
             )
+            assert float(r["dilution_entry_column_pct_mean"]) == pytest.approx(
+                np.mean(de_col[reached]), rel=1e-13
+            )
+    assert any(float(r["dilution_entry_reached_fraction"]) > 0 for r in rows.values())
+
+
+def _ore_column_t(inp, dc, d):
+    """Non-diluent caved tonnes of d's tributary area from its level up, summed
+    cell by cell (independent of draw_columns' array sums)."""
+    bm = inp.block_model
+    tonnes, mat = np.asarray(bm.cell_tonnes), np.asarray(bm.material)
+    gran = np.asarray(bm.granular)
+    k0 = int(dc.level[d])
+    total = 0.0
+    for i, j in zip(*np.nonzero(dc.owner == d), strict=True):
+        for k in range(k0, tonnes.shape[2]):
+            if gran[i, j, k] and mat[i, j, k] not in inp.diluent_ids:
+                total += float(tonnes[i, j, k])
+    return total
 
 
 def test_default_tributary_radius_from_the_drawpoint_spacing():

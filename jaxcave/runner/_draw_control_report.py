@@ -169,7 +169,7 @@ def write_draw_control(result, stage: Path) -> list[Path]:
             flow.dilution_entry(
                 flow.replicate(result.states, r),
                 diluent,
-                plan["column_t"],
+                plan["columns"].ore_t,  # the ore column (drawpoint_summary's)
             )
             for r in range(R)
         ]

@@ -487,13 +487,13 @@ def _dilution_entry_map(ax, inputs, summary):
     im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %",
                       owner=summary.draw_columns.owner)  # fmt: skip
     ax.set_title(
-        "dilution entry (% of the draw column drawn when diluent first reports"
+        "dilution entry (% of the ore column drawn when diluent first reports"
         + ("" if R == 1 else f"; mean of the {R} replicates where it did")
         + ")\ncoloured: each drawpoint's tributary area; '-': no diluent drawn "
         "yet; grey: none",
         fontsize=8,
     )
-    ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of column)")
+    ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of ore column)")
 
 
 def _stress_figures(inputs, fields, probes, j, k, R, plt, save):

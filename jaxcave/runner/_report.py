@@ -1,9 +1,10 @@
 """The run's reports: per period and drawpoint, and per drawpoint over the run.
 
 :func:`drawpoint_summary` (``drawpoint_summary.csv``): tonnes, height of draw,
-dilution, dilution entry (with the draw column it is a percentage of, the one of
-:mod:`._draw_column`) and grades per drawpoint; :func:`field_metadata` and
-:func:`grade_fields`: what the 3D field files say about each field;
+dilution, dilution entry (% of the ore column: the non-diluent tonnes of the
+draw column of :mod:`._draw_column`) and grades per drawpoint;
+:func:`field_metadata` and :func:`grade_fields`: what the 3D field files say about
+each field;
 :func:`input_notes`: how the inputs were read. This stage depends on the inputs
 (:mod:`._inputs`, :mod:`._sparse`) and the flow's outputs only.
 
@@ -176,8 +177,10 @@ class DrawpointSummary:
         columns: the CSV columns, one row per drawpoint.
         per_replicate: every summarised quantity per replicate, arrays ``(R, D)``:
             ``tonnes``, ``hod_m``, ``hod_pct``, ``dilution_pct``,
-            ``dilution_entry_pct``, the grades; and ``hod_m_by_period``,
-            ``hod_pct_by_period``, ``column_t_by_period`` (t),
+            ``dilution_entry_pct`` (% of ``ore_t``),
+            ``dilution_entry_column_pct`` (% of ``column_t``), the grades; and
+            ``hod_m_by_period``, ``hod_pct_by_period``, ``column_t_by_period``
+            and ``ore_t_by_period`` (t),
             ``column_height_m_by_period`` and ``cave_back_m_by_period`` (m)
             ``(R, P, D)``: HOD and draw column at the end of each period (a
             ``[cave]`` run's column grows with the cave).
@@ -219,8 +222,11 @@ def drawpoint_summary(
     the draw column is the drawpoint's tributary area from its level to the cave
     back; HOD is tonnes drawn / tonnes per metre (m, the draw-control rule's HOD)
     and 100 x tonnes drawn / column tonnes (% of the column); the dilution entry
-    is :func:`jaxcave.flow.dilution_entry` of that column (% drawn when diluent
-    first reports; empty where none has); dilution and grades are
+    (``dilution_entry_pct``) is the thesis's: :func:`jaxcave.flow.dilution_entry`
+    of the column's ore tonnes ``ore_t`` (% of the ore column, to the ore/waste
+    contact, drawn when diluent first reports; empty where none has), and
+    ``dilution_entry_column_pct`` the same tonnes over ``column_t``; dilution and
+    grades are
     tonnage-weighted over everything drawn (grades without their missing values;
     ``<grade>_unknown_t``: tonnes drawn of unknown grade).
 
@@ -237,8 +243,8 @@ def drawpoint_summary(
             reaches the cave back of the cells caved by then (``columns`` is
             ignored); ``column_t`` and ``column_height_m`` are the last period's
             (replicate mean), HOD by period uses each period's column, and the
-            dilution entry the column of the period in which the first diluent
-            reported.
+            dilution entry the (ore) column of the period in which the first
+            diluent reported.
     """
     t = np.asarray(hist.tonnes, float)  # (R, P, D)
     R, P, D = t.shape
@@ -248,8 +254,9 @@ def drawpoint_summary(
         tpm_p = np.broadcast_to(dc.tonnes_per_m, (R, P, D))
         h_p = np.broadcast_to(dc.column_height_m, (R, P, D))
         back_p = np.broadcast_to(dc.cave_back_m, (R, P, D))
+        ore_p = np.broadcast_to(dc.ore_t, (R, P, D))
     else:
-        dc, col_p, tpm_p, h_p, back_p = cave_columns(inputs, caved_period, P)
+        dc, col_p, tpm_p, h_p, back_p, ore_p = cave_columns(inputs, caved_period, P)
     col = dc.column_t
     tbm = np.asarray(hist.tonnes_by_material, float)
     dil_t = tbm[..., list(inputs.diluent_ids)].sum(axis=-1)
@@ -266,15 +273,22 @@ def drawpoint_summary(
                 np.nan,
             ),
         }
-        de = np.stack(
-            [
-                _dilution_entry(
-                    flow.replicate(states, r), list(inputs.diluent_ids), col_p[r]
-                )
-                for r in range(R)
-            ]
+        # the thesis's dilution entry: % of the ORE column (to the ore/waste
+        # contact, Laubscher's H_dc), and the same tonnes over the whole column
+        # (waste cap included), comparable with hod_pct
+        de, de_col = (
+            np.stack(
+                [
+                    _dilution_entry(
+                        flow.replicate(states, r), list(inputs.diluent_ids), c[r]
+                    )
+                    for r in range(R)
+                ]
+            )
+            for c in (ore_p, col_p)
         )
         q["dilution_entry_pct"] = de
+        q["dilution_entry_column_pct"] = de_col
         grades = _grades(inputs, hist, t)
         for g in inputs.grade_names:
             a = grades[g]
@@ -295,6 +309,7 @@ def drawpoint_summary(
     cols["tributary_area_m2"] = dc.area_m2
     cols["tonnes_per_m"] = dc.tonnes_per_m
     cols["column_t"] = col
+    cols["ore_t"] = dc.ore_t
     cols["column_height_m"] = dc.column_height_m
     cols["ore_height_m"] = dc.ore_height_m
     cols["cave_back_m"] = dc.cave_back_m
@@ -313,9 +328,16 @@ def drawpoint_summary(
     cols["dilution_entry_reached_fraction"] = np.isfinite(de).mean(axis=0)
     definition = {
         **dc.definition(),
+        "ore_t": "non-diluent in-situ tonnes of the draw column (the ore column, "
+        "from the drawpoint's level to the ore/waste contact)",
         "dilution_entry_pct": (
-            "100 x tonnes drawn before the first diluent cell / column_t "
-            "(empty: no diluent drawn yet)"
+            "the thesis's dilution entry (Eq. 2.5, Table 1): 100 x tonnes drawn "
+            "before the first diluent cell / ore_t, % of the ore column extracted "
+            "when dilution first reports (empty: no diluent drawn yet)"
+        ),
+        "dilution_entry_column_pct": (
+            "the same tonnes / column_t (the whole column to the cave back, "
+            "diluent included: on the scale of hod_pct)"
         ),
         "scheduled_t": "tonnes the simulator was asked (with [draw_control]: the "
         "rule's; requested_t: the schedule's)",
@@ -326,14 +348,16 @@ def drawpoint_summary(
             "[cave] run: the column of each period reaches the cave back of the "
             "cells caved by its end; column_t, column_height_m, cave_back_m and "
             "hod_pct use the last period's (replicate mean), hod_m_by_period and "
-            "hod_pct_by_period each period's, dilution_entry_pct the column of the "
-            "period in which the first diluent reported"
+            "hod_pct_by_period each period's, dilution_entry_pct (ore_t) and "
+            "dilution_entry_column_pct (column_t) the column of the period in "
+            "which the first diluent reported"
         )
     per = dict(q)
     with np.errstate(invalid="ignore", divide="ignore"):
         per["hod_m_by_period"] = cum / np.where(tpm_p > 0, tpm_p, np.nan)
         per["hod_pct_by_period"] = 100.0 * cum / np.where(col_p > 0, col_p, np.nan)
         per["column_t_by_period"] = np.asarray(col_p)
+        per["ore_t_by_period"] = np.asarray(ore_p)
         per["column_height_m_by_period"] = np.asarray(h_p, float)
         per["cave_back_m_by_period"] = np.asarray(back_p, float)
     return DrawpointSummary(cols, per, dc, definition)
@@ -346,13 +370,13 @@ def cave_columns(inputs: FlowInputs, caved_period, P: int):
     period (blocks with ``0 <= caved_period <= p``), so a growing cave grows the
     columns. Periods whose cave is unchanged are computed once. Returns the last
     period's :class:`DrawColumns` with the replicate means of its column fields,
-    and the column tonnes, tonnes per metre, column height and cave back (m)
-    ``(R, P, D)``."""
+    and the column tonnes, tonnes per metre, column height, cave back (m) and
+    ore tonnes ``(R, P, D)``."""
     cp = np.asarray(caved_period)
     bm = inputs.block_model
     memo: dict[bytes, DrawColumns] = {}
     R, D = cp.shape[0], len(inputs.drawpoints)
-    col, tpm, height, back = (np.zeros((R, P, D)) for _ in range(4))
+    col, tpm, height, back, ore = (np.zeros((R, P, D)) for _ in range(5))
     last = []
     for r in range(R):
         for p in range(P):
@@ -367,11 +391,12 @@ def cave_columns(inputs: FlowInputs, caved_period, P: int):
             col[r, p], tpm[r, p] = memo[key].column_t, memo[key].tonnes_per_m
             height[r, p] = memo[key].column_height_m
             back[r, p] = memo[key].cave_back_m
+            ore[r, p] = memo[key].ore_t
         last.append(memo[key])
     fields = ("tonnes_per_m", "column_t", "ore_t", "column_height_m", "cave_back_m")
     fields += ("ore_height_m",)
     mean = {f: np.mean([getattr(c, f) for c in last], axis=0) for f in fields}
-    return dataclasses.replace(last[0], **mean), col, tpm, height, back
+    return dataclasses.replace(last[0], **mean), col, tpm, height, back, ore
 
 
 def _dilution_entry(state, diluent, col_p) -> np.ndarray:
