@@ -32,6 +32,7 @@ EXPERIMENTS = (
     "fines_synthetic",
     "fines_physical_model",
     "cave_and_markers",
+    "mine_dilution_entry",
     "mine_scale",
     "draw_strategies",
 )
