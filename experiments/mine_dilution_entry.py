@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import pathlib
 import time
 import warnings
@@ -68,17 +69,22 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHALE = 1
 SWELL = planning.swell_factor("medium")  # our choice for ore d50 0.7 m
 ISOLATED_UI = 1.0  # our choice: at least one idle neighbour while p draws
+#: isolation within this many points outside Table 1's range is read at its end
+TABLE1_EDGE = 0.05
 COLUMNS = [
     "case", "n", "m", "threshold", "order", "isolation_pct", "de_simulated_pct",
     "de_table1_pct", "de_laubscher_pct", "hiz_m",
     # beyond the issue's columns: what each number rests on
-    "role", "scale", "ore_column_m", "schedule", "keys", "de_simulated_se_pct",
-    "reached_pct", "de_column_pct", "table1_scatter_pct", "dcf",
+    "role", "scale", "cell_m", "ore_column_m", "schedule", "keys",
+    "de_simulated_se_pct", "reached_pct", "de_column_pct", "table1_scatter_pct", "dcf",
 ]  # fmt: skip
 
 E = EL_SALVADOR
 BASE = dict(scale=0.25, schedule="isolated_57", n=E["n"], m=E["m"],
-            threshold=E["threshold"], order=E["order"])  # fmt: skip
+            threshold=E["threshold"], order=E["order"],
+            cell_m=E["cell_size_m"])  # fmt: skip
+#: n for 4 m cells that keeps the lateral spread in d50 units (flow.scale_n)
+N_4M = flow.scale_n(E["n"], E["cell_size_m"], E["d50_ore_m"], 4.0, E["d50_ore_m"])
 #: the cases of the cut (name -> what differs from BASE)
 CUT_CASES = {
     "reconstructed schedule": dict(schedule="scenario"),
@@ -92,11 +98,14 @@ CUT_CASES = {
     "57 %, n 2": dict(n=2.0),
     "57 %, n 6": dict(n=6.0),
     "57 %, sweep order": dict(order="sweep"),
+    "57 %, 4 m cells (n 3.4)": dict(cell_m=4.0),
+    "57 %, 4 m cells, n scaled": dict(cell_m=4.0, n=N_4M),
     "57 %, ore column 30 m (scale 0.15)": dict(scale=0.15),
     "57 %, ore column 80 m (scale 0.4)": dict(scale=0.4),
     "57 %, ore column 120 m (scale 0.6)": dict(scale=0.6),
 }
-#: cases left out of the quick mode (about 40 s a key: 107 drawpoints)
+#: cases left out of the quick mode and run with 2 keys (107 drawpoints, about a
+#: minute a key on 2 cores)
 NOT_QUICK = ("57 %, ore column 120 m (scale 0.6)",)
 #: --full: the main cases on the full grid (ore column 200 m, 107 drawpoints)
 FULL_CASES = {
@@ -156,6 +165,32 @@ def make_schedule(sc, kind: str) -> np.ndarray:
     return out
 
 
+def coarsen(sc, cell_m: float):
+    """The scenario on cells ``cell_m`` = 2 x its own: every other cell in each
+    axis (a coarse cell takes the material and d50 of its lowest-corner fine
+    cell, so the shale starts at the coarse level nearest above the fine
+    contact), each drawpoint in the coarse cell holding its fine one, and the
+    schedule scaled to the coarse ore column (the same draw fraction)."""
+    fine = sc.block_model.cell_size
+    if cell_m != 2 * fine:
+        raise ValueError(f"cell_m: expected {2 * fine:g} m (twice the scenario's "
+                         f"{fine:g} m cells), got {cell_m!r}")  # fmt: skip
+    mat = np.asarray(sc.block_model.material)[::2, ::2, ::2]
+    d50 = np.asarray(sc.block_model.d50)[::2, ::2, ::2]
+    bm = flow.BlockModel(mat, E["density_kg_m3"], d50, cell_size=cell_m,
+                         n_materials=2)  # fmt: skip
+    cells = [[(i // 2, j // 2, k)] for ((i, j, k),) in sc.drawpoints.cells]
+    dps = flow.Drawpoints(sc.drawpoints.names, cells)
+    ore_k = int(np.argmax(mat[0, 0] == SHALE))
+    sx, sy = (s // 2 for s in E["spacing_cells"])
+    col = ore_k * sx * sy * cell_m**3 * E["density_kg_m3"] / 1000.0
+    return dataclasses.replace(
+        sc, block_model=bm, drawpoints=dps, ore_top_k=ore_k,
+        schedule=np.asarray(sc.schedule) * col / sc.column_tonnes[0],
+        column_tonnes=np.full(len(dps), col),
+    )  # fmt: skip
+
+
 def _neighbours(sc):
     xy = np.asarray([fp[0][:2] for fp in sc.drawpoints.cells], float)
     xy = xy * sc.block_model.cell_size
@@ -175,6 +210,8 @@ def run_case(spec: dict, keys) -> dict:
     """One case over ``keys``: per key the simulated, Table 1 and Eq. 2.5
     dilution entries, the isolation, H_iz and DCF."""
     sc = el_salvador_scenario(spec["scale"], m=spec["m"])
+    if spec["cell_m"] != sc.block_model.cell_size:
+        sc = coarsen(sc, spec["cell_m"])
     sched = make_schedule(sc, spec["schedule"])
     params = flow.FlowParams(spec["n"], spec["m"], spec["threshold"],
                              order=spec["order"])  # fmt: skip
@@ -213,9 +250,12 @@ def run_case(spec: dict, keys) -> dict:
             else np.nan
         )
     iso_mean = float(np.mean(per["iso"]))
-    # Table 1 at the case's isolation (the mean over keys: one schedule)
-    t1 = (float(planning.dilution_entry_from_isolation(iso_mean))
-          if lo <= iso_mean <= hi else np.nan)  # fmt: skip
+    # Table 1 at the case's isolation (the mean over keys: one schedule); a case
+    # made for 57 % (Inca Central, the range's end) draws whole cells and its UI
+    # is float32: within TABLE1_EDGE points of the range it is read at the end
+    iso_t1 = float(np.clip(iso_mean, lo, hi))
+    t1 = (float(planning.dilution_entry_from_isolation(iso_t1))
+          if abs(iso_t1 - iso_mean) <= TABLE1_EDGE else np.nan)  # fmt: skip
     return dict(spec=spec, sc=sc, ore_h=ore_h, per=per, table1=t1)
 
 
@@ -255,8 +295,8 @@ def main():
     results = {}
     for name, change in cases.items():
         t1 = time.perf_counter()
-        # the full grid: 2 keys (minutes each)
-        ks = keys[:2] if name in FULL_CASES else keys
+        # the full grid and the larger cuts: 2 keys (minutes each)
+        ks = keys[:2] if name in FULL_CASES or name in NOT_QUICK else keys
         results[name] = run_case({**BASE, **change}, ks)
         per = results[name]["per"]
         print(
@@ -278,7 +318,8 @@ def main():
             case=name, n=s["n"], m=s["m"], threshold=s["threshold"],
             order=s["order"], isolation_pct=iso, de_simulated_pct=de,
             de_table1_pct=res["table1"], de_laubscher_pct=lb, hiz_m=hiz,
-            role="predict", scale=s["scale"], ore_column_m=res["ore_h"],
+            role="predict", scale=s["scale"], cell_m=s["cell_m"],
+            ore_column_m=res["ore_h"],
             schedule=s["schedule"], keys=len(per["de"]), de_simulated_se_pct=de_se,
             reached_pct=float(np.mean(per["reached"])),
             de_column_pct=_mean_se(per["de_col"])[0], table1_scatter_pct=scatter,
@@ -288,7 +329,8 @@ def main():
         gap = de - res["table1"]
         full = name in FULL_CASES
         tables["full" if full else "cut"].append([
-            name, f"{res['ore_h']:.0f}", f"{s['n']:g}", f"{s['m']:g}", s["order"],
+            name, str(len(per["de"])), f"{res['ore_h']:.0f}", f"{s['n']:g}",
+            f"{s['m']:g}", s["order"],
             f"{iso:.1f}", _pm(de, de_se), f"{row['reached_pct']:.0f}",
             "outside 19-57 %" if not np.isfinite(res["table1"])
             else f"{res['table1']:.1f}",
@@ -297,9 +339,19 @@ def main():
         ])  # fmt: skip
         if not full:  # the quick mode reruns the cut only
             head[f"de_simulated {name}"] = dict(value=de, se=de_se)
-            head[f"isolation {name}"] = dict(value=iso, se=iso_se)
+            # the schedule sets the isolation; a key moves it only by whole cells
+            head[f"isolation {name}"] = dict(
+                value=iso, tol=0.5, why="0.5 points: whole-cell rounding only"
+            )
             if np.isfinite(lb):
-                head[f"de_laubscher {name}"] = dict(value=lb, se=lb_se)
+                # H_iz comes in whole cells: two cells of it, plus 4 SE
+                cell = (
+                    100.0 * 2 * res["sc"].block_model.cell_size / (res["ore_h"] * SWELL)
+                )
+                head[f"de_laubscher {name}"] = dict(
+                    value=lb, tol=cell + 4 * (lb_se or 0.0),
+                    why="two cells of H_iz + 4 SE",
+                )  # fmt: skip
     out = ROOT / "results" / ("quick" if args.quick else "")
     out.mkdir(parents=True, exist_ok=True)
     path = out / "mine_dilution_entry.csv"
@@ -315,7 +367,7 @@ def main():
     print(f"{'case':<42} {'isol %':>7} {'DE sim':>12} {'Table 1':>8} "
           f"{'Eq. 2.5':>12} {'H_iz m':>7}")  # fmt: skip
     for t in tables["cut"] + tables["full"]:
-        print(f"{t[0]:<42} {t[5]:>7} {t[6]:>12} {t[8]:>8} {t[10]:>12} {t[11]:>7}")
+        print(f"{t[0]:<42} {t[6]:>7} {t[7]:>12} {t[9]:>8} {t[11]:>12} {t[12]:>7}")
     a, b = planning.table1_fit()
     print(f"Table 1 line DE = {a:.2f} {b:+.4f} x isolation %, scatter (residual SD) "
           f"{scatter:.2f} points; ran {wall:.0f} s; wrote "
@@ -330,7 +382,7 @@ def main():
         f"Isolated: UI >= {ISOLATED_UI:g} (our threshold). Threshold 1 throughout: "
         f"the one-cell drawpoints draw nothing with 2. Ran {wall:.0f} s."
     )
-    cols = ["case", "ore column (m)", "n", "m", "order", "isolated (% of t)",
+    cols = ["case", "keys", "ore column (m)", "n", "m", "order", "isolated (% of t)",
             "DE simulated (%)", "reached (% of drawpoints)", "DE Table 1 (%)",
             "simulated - Table 1 (in Table 1 scatters)", "DE Eq. 2.5 (%)",
             "H_iz (m)"]  # fmt: skip
@@ -342,13 +394,12 @@ def main():
     ):  # fmt: skip
         if not tables[part]:
             continue
-        k = max(len(results[r[0]]["per"]["de"]) for r in tables[part])
         _docs.write_table(
             name,
             f"Dilution entry (% of the ORE column, drawpoint to the shale) on {what}; "
-            "layout, column and schedule RECONSTRUCTED; 20 periods, flow only, "
-            f"{k} keys; mean +- standard error over keys; role: predict (nothing "
-            "fitted here)",
+            "layout, column and schedule RECONSTRUCTED; 20 periods, flow only; "
+            "mean +- standard error over keys; role: predict (nothing fitted "
+            "here)",
             cols, tables[part], quick=args.quick,
             headline=head if part == "cut" else None, notes=notes,
         )  # fmt: skip

@@ -73,7 +73,7 @@ def _table(s, out, quick):
     R = len(de)
     se = lambda x: float(np.nanstd(x, ddof=1) / np.sqrt(R)) if R > 1 else None  # noqa: E731
     rows = [
-        ["dilution entry, coupled (% of the column to topography)",
+        ["dilution entry, coupled (% of the ore column, to the shale)",
          f"{np.nanmean(de):.1f}", f"{s['dilution_entry_pct_p10']:.1f}",
          f"{s['dilution_entry_pct_p90']:.1f}"],
         ["dilution entry, flow only (same keys)", f"{np.nanmean(fo):.1f}", "", ""],

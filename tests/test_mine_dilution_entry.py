@@ -83,3 +83,25 @@ def test_table1_scatter_by_hand(exp):
     res = y - (53.5 - b * 36) - b * x
     assert exp.table1_scatter() == pytest.approx(np.sqrt((res**2).sum() / 2), 1e-12)
     assert 1.9 < exp.table1_scatter() < 2.0  # 1.95 points
+
+
+def test_coarsen_keeps_the_draw_fraction(exp, sc):
+    c = exp.coarsen(sc, 4.0)
+    bm = c.block_model
+    assert bm.cell_size == 4.0 and bm.shape == (18, 26, 50)
+    # the ore column by hand: the 4 x 5 coarse cells of the spacing area from the
+    # level to the first shale cell (levels 0-12 of 4 m: fine levels 0-24 are
+    # ore, the shale starts at fine level 25 -> coarse level 13)
+    assert c.ore_top_k == 13
+    t_cell = 4.0**3 * 2.7
+    np.testing.assert_allclose(c.column_tonnes, 4 * 5 * 13 * t_cell, rtol=1e-12)
+    # 1.5 x the ore column drawn, as in the fine scenario
+    np.testing.assert_allclose(
+        c.schedule.sum(0) / c.column_tonnes,
+        sc.schedule.sum(0) / sc.column_tonnes,
+        rtol=1e-12,
+    )
+    mat = np.asarray(bm.material)
+    assert (mat[:, :, :13] == 0).all() and (mat[:, :, 13:] == exp.SHALE).all()
+    with pytest.raises(ValueError, match="cell_m"):
+        exp.coarsen(sc, 3.0)
