@@ -158,3 +158,42 @@ def test_hod_and_dilution_entry_follow_the_cave(runs):
         assert float(c[name]["hod_pct"]) > float(s[name]["hod_pct"]), name
         assert float(c[name]["column_height_m"]) < float(s[name]["column_height_m"])
         assert float(c[name]["dilution_pct"]) < float(s[name]["dilution_pct"])
+
+
+def test_dilution_entry_is_of_the_ore_column_of_its_period(runs):
+    """[cave] run: the dilution entry divides the tonnes drawn before the first
+    cap cell (from the extraction log) by the ore column (the column's non-cap
+    tonnes) of the period in which the cap first reported, and
+    dilution_entry_column_pct the same tonnes by that period's whole column."""
+    res, _ = runs[True]
+    summ = _report.drawpoint_summary(
+        res.inputs, res.states, res.history, (),
+        caved_period=res.cave["caved_periods"],
+    )  # fmt: skip
+    pr = summ.per_replicate
+    cap = res.inputs.material_labels.index("CAP")
+    log = flow.extraction_log(flow.replicate(res.states, 0))
+    bm = res.inputs.block_model
+    tonnes, mat = np.asarray(bm.cell_tonnes), np.asarray(bm.material)
+    caved = np.asarray(res.cave["caved_periods"])[0]
+    for d in range(len(res.inputs.drawpoints)):
+        mine = log["drawpoint"] == d
+        is_cap = log["material"][mine] == cap
+        assert is_cap.any()
+        first = int(np.argmax(is_cap))
+        before = log["tonnes"][mine][:first].sum()
+        p = int(log["period"][mine][first])
+        # the ore column of period p by hand: caved by then, in d's area, not cap
+        own = summ.draw_columns.owner == d
+        k0 = int(summ.draw_columns.level[d])
+        sel = own[:, :, None] & (caved >= 0) & (caved <= p)
+        sel[:, :, :k0] = False
+        ore = tonnes[sel & (mat != cap)].sum()
+        assert pr["ore_t_by_period"][0, p, d] == pytest.approx(ore, rel=1e-12)
+        assert pr["dilution_entry_pct"][0, d] == pytest.approx(
+            100 * before / ore, rel=1e-12
+        )
+        assert pr["dilution_entry_column_pct"][0, d] == pytest.approx(
+            100 * before / pr["column_t_by_period"][0, p, d], rel=1e-12
+        )
+        assert pr["dilution_entry_column_pct"][0, d] < pr["dilution_entry_pct"][0, d]
