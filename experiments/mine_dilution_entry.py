@@ -4,7 +4,7 @@ Eq. 2.5 with the simulated height of interaction.
 
 python experiments/mine_dilution_entry.py          # the cut, 6 keys (the docs table)
 python experiments/mine_dilution_entry.py --quick  # CI: the cut, 2 other keys, checked
-python experiments/mine_dilution_entry.py --full   # the full 145 x 205 x 400 grid
+python experiments/mine_dilution_entry.py --full   # and the full 145 x 205 x 400 grid
 
 **The definition** (thesis 2.3, Eq. 2.5 and Table 1): the dilution entry is the % of
 the ORE draw column extracted when dilution first reports at the drawpoint; the ore
@@ -36,7 +36,11 @@ share of the periods draws one colour of a checkerboard of the layout at twice t
 rate (its four side neighbours idle), the others every drawpoint; every drawpoint
 draws the scenario's tonnes (1.5 x its ore column) in every case. Then the
 investigation rows on the 57 % case, one change each: m (migration off, m = 1),
-n, the order, and the ore column height (the cut's scale). All rows are
+n, the order, the cell size (the cut coarsened to 4 m cells, with n 3.4 and with
+``flow.scale_n``'s n) and the ore column height (the cut's scale; threshold 2 is
+not a row: one-cell drawpoints draw nothing with it). ``--full`` adds the full grid
+(ore column 200 m, 107 drawpoints) at 57 % isolation, with the reconstructed
+schedule and with migration off, 2 keys each (about 6-12 minutes a key here). All rows are
 predictions (``role``); nothing is fitted here. Layout, column and schedule are
 RECONSTRUCTIONS (``jaxcave.scenarios``): the thesis gives no tables for them.
 
