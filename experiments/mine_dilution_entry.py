@@ -38,11 +38,12 @@ draws the scenario's tonnes (1.5 x its ore column) in every case. Then the
 investigation rows on the 57 % case, one change each: m (migration off, m = 1),
 n, the order, the cell size (the cut coarsened to 4 m cells, with n 3.4 and with
 ``flow.scale_n``'s n) and the ore column height (the cut's scale; threshold 2 is
-not a row: one-cell drawpoints draw nothing with it). ``--full`` adds the full grid
-(ore column 200 m, 107 drawpoints) at 57 % isolation, with the reconstructed
-schedule and with migration off, 2 keys each (about 6-12 minutes a key here). All rows are
-predictions (``role``); nothing is fitted here. Layout, column and schedule are
-RECONSTRUCTIONS (``jaxcave.scenarios``): the thesis gives no tables for them.
+not a row: one-cell drawpoints draw nothing with it). ``--full`` adds three cases
+on the full grid (ore column 200 m, 107 drawpoints): 57 % isolated, the
+reconstructed schedule, and 57 % with migration off, 2 keys each (about 6-12
+minutes a key here). All rows are predictions (``role``); nothing is fitted here.
+Layout, column and schedule are RECONSTRUCTIONS (``jaxcave.scenarios``): the
+thesis gives no tables for them.
 
 Writes ``results/mine_dilution_entry.csv`` (``results/quick/`` in quick mode; rows of
 cases not run, ``--cases TEXT`` runs those whose name contains TEXT, are kept from
@@ -363,9 +364,10 @@ def main():
     if path.exists():  # keep the rows of cases not run now (--cases, --full)
         with open(path, newline="") as f:
             old = [r for r in csv.DictReader(f) if r.get("case") not in results]
-        rows = [r for r in old if list(r) == COLUMNS] + rows
+        # a file of an earlier version: its columns kept, new ones left empty
+        rows = [r for r in old if r.get("case")] + rows
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, COLUMNS)
+        w = csv.DictWriter(f, COLUMNS, restval="", extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
     print(f"{'case':<42} {'isol %':>7} {'DE sim':>12} {'Table 1':>8} "
