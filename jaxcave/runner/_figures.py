@@ -487,9 +487,9 @@ def _dilution_entry_map(ax, inputs, summary):
     im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %",
                       owner=summary.draw_columns.owner)  # fmt: skip
     ax.set_title(
-        "dilution entry (% of the ore column drawn when diluent first reports"
-        + ("" if R == 1 else f"; mean of the {R} replicates where it did")
-        + ")\ncoloured: each drawpoint's tributary area; '-': no diluent drawn "
+        "dilution entry: % of the ore column drawn when diluent first reports"
+        + ("" if R == 1 else f"\n(mean of the {R} replicates where it did)")
+        + "\ncoloured: each drawpoint's tributary area; '-': no diluent drawn "
         "yet; grey: none",
         fontsize=8,
     )
