@@ -1,7 +1,10 @@
 """Laubscher's dilution entry and the draw control factor, thesis Eqs. 2.5-2.6.
 
 ``DE = 100 (H_dc sf - H_iz) / (H_dc sf) DCF`` (Eq. 2.5) is the percentage of the
-draw column extracted when dilution first reports at a drawpoint;
+ore draw column (height ``H_dc``, from the drawpoint to the ore/waste contact)
+extracted when dilution first reports at a drawpoint, the definition the runner's
+``dilution_entry_pct`` and Table 1 share (``docs/planning.md``, "Which dilution
+entry to use");
 ``DCF = 1 - 0.055 d_e / 100`` (Eq. 2.6) with ``d_e`` the monthly standard deviation
 of drawpoint extraction in tonnes. Eq. 2.6 is transcribed as printed in the thesis
 (its table layout is garbled around the fraction; the printed form is the one
@@ -82,7 +85,8 @@ def laubscher_dilution_entry(
     ``DE = 100 (H_dc sf - H_iz) / (H_dc sf) DCF``.
 
     Args:
-        column_height_m: height of the draw column ``H_dc``, m (> 0).
+        column_height_m: height of the ore draw column ``H_dc`` (drawpoint to
+            the ore/waste contact; the runner's ``ore_height_m``), m (> 0).
         swell: swell factor ``sf`` in [1.08, 1.16] (the thesis's values for
             coarse to fine fragmentation; :func:`swell_factor`).
         interaction_height_m: height of interaction ``H_iz``, m, in
@@ -90,7 +94,7 @@ def laubscher_dilution_entry(
         dcf: draw control factor in (0, 1] (:func:`draw_control_factor`).
 
     Returns:
-        DE, % of the draw column extracted when dilution first reports.
+        DE, % of the ore column extracted when dilution first reports.
     """
     h = jnp.asarray(check_positive(column_height_m, "column_height_m"))
     lo, hi = SWELL_RANGE
