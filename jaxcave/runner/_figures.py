@@ -603,14 +603,14 @@ def _dilution_entry_map(ax, inputs, summary):
     im = _plan_values(ax, inputs, v, "viridis", 0.0, top, "{:.0f} %",
                       owner=summary.draw_columns.owner)  # fmt: skip
     ax.set_title(
-        f"dilution entry: % of the draw column drawn when {_diluent_words(inputs)} "
+        f"dilution entry: % of the ore column drawn when {_diluent_words(inputs)} "
         "first reports"
         + ("" if R == 1 else f"\n(mean of the {R} replicates where it did)")
         + "\neach drawpoint's area coloured; '-': none drawn yet; light grey: "
         "no drawpoint's area",
         fontsize=8,
     )
-    ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of column)")
+    ax.figure.colorbar(im, ax=ax, shrink=0.8, label="dilution entry (% of ore column)")
 
 
 def _stress_figures(inputs, fields, probes, j, k, R, plt, save):
