@@ -641,9 +641,11 @@ def _add_run_options(p, out_default=None):
 
 _OUTPUTS = (
     "Writes into DIR: drawpoint_report.csv (per period and drawpoint: tonnes, "
-    "tonnes per material, dilution %%, d50, grades; ensemble percentiles when "
-    "replicates > 1, with drawpoint_report_replicates.csv), drawpoint_summary.csv "
-    "(per drawpoint: tonnes, HOD, dilution entry, grades), summary.json (input "
+    "tonnes per material, dilution %, d50, grades, ore and metal recovery; "
+    "ensemble percentiles when replicates > 1, with "
+    "drawpoint_report_replicates.csv), drawpoint_summary.csv (per drawpoint: "
+    "tonnes, HOD, dilution entry, recovery, grades), grade_tonnage.csv (with "
+    "grade columns), summary.json (input "
     "hashes, parameters, seed, versions, timings), figures/*.png and "
     "fields/blocks.vti (ParaView). DIR appears only when complete."
 )
