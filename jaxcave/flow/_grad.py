@@ -112,6 +112,39 @@ def _as_params(params: FlowParams, g) -> FlowParams:
     return eqx.tree_at(lambda p: (p.n, p.m), params, (g[0], g[1]))
 
 
+def _loss_of(loss, states, history, i):
+    """``loss`` of replicate ``i`` of an ensemble's states and history."""
+    one = jax.tree.map(lambda x: x[i], history)
+    return jnp.asarray(loss(replicate(states, i), one))
+
+
+def ensemble_losses(
+    loss, params, keys, block_model, drawpoints, schedule, *, states=None,
+    batch_size=None, vmap_loss=True, backend="jax",
+):  # fmt: skip
+    """The ensemble of an estimator, in batches of ``batch_size`` keys: yields
+    ``(start states or None, final states, history, loss per replicate)`` per
+    batch (``loss(state, history)`` of each replicate, vmapped or in a loop)."""
+    from ._simulate import simulate_ensemble
+
+    R = keys.shape[0]
+    bs = R if batch_size is None else int(batch_size)
+    if bs < 1:
+        raise ValueError(f"batch_size={batch_size!r}: expected an integer >= 1")
+    for a in range(0, R, bs):
+        k = keys[a : a + bs]
+        st0 = None if states is None else replicate(states, slice(a, a + bs))
+        st, hist = simulate_ensemble(
+            block_model, drawpoints, schedule, params, keys=k, states=st0,
+            progress=False, backend=backend,
+        )  # fmt: skip
+        if vmap_loss:
+            lo = jax.vmap(loss, in_axes=(replicate_axes(st), 0))(st, hist)
+        else:
+            lo = jnp.stack([_loss_of(loss, st, hist, i) for i in range(k.shape[0])])
+        yield st0, st, hist, jnp.asarray(lo)
+
+
 def expected_grad(
     loss: Callable[[FlowState, object], jax.Array],
     params: FlowParams,
@@ -156,43 +189,18 @@ def expected_grad(
         pytrees whose ``n`` and ``m`` hold d E[loss]/dn, d E[loss]/dm and their
         standard errors (``threshold`` is copied: an integer has no gradient).
     """
-    from ._simulate import simulate_ensemble
 
     # the estimate is built from each replicate's score: switch it on whatever
     # the caller's parameters say (FlowParams defaults to score=False, which only
     # saves work; the trajectory is the same)
     params = with_score(params)
-    R = keys.shape[0]
-    bs = R if batch_size is None else int(batch_size)
-    if bs < 1:
-        raise ValueError(f"batch_size={batch_size!r}: expected an integer >= 1")
     losses, scores = [], []
-    for a in range(0, R, bs):
-        k = keys[a : a + bs]
-        st0 = None if states is None else replicate(states, slice(a, a + bs))
-        st, hist = simulate_ensemble(
-            block_model,
-            drawpoints,
-            schedule,
-            params,
-            keys=k,
-            states=st0,
-            progress=False,
-            backend=backend,
-        )
-        if vmap_loss:
-            lo = jax.vmap(loss, in_axes=(replicate_axes(st), 0))(st, hist)
-        else:
-            lo = jnp.stack(
-                [
-                    jnp.asarray(
-                        loss(replicate(st, i), jax.tree.map(lambda x, i=i: x[i], hist))
-                    )
-                    for i in range(k.shape[0])
-                ]
-            )
+    for st0, st, _, lo in ensemble_losses(
+        loss, params, keys, block_model, drawpoints, schedule, states=states,
+        batch_size=batch_size, vmap_loss=vmap_loss, backend=backend,
+    ):  # fmt: skip
         sc = st.score if st0 is None else st.score - st0.score
-        losses.append(jnp.asarray(lo).reshape(-1))
+        losses.append(lo.reshape(-1))
         scores.append(sc)
     mean, g, se = score_function_estimate(
         jnp.concatenate(losses), jnp.concatenate(scores), baseline=baseline

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import BlockModel, Drawpoints, FlowParams, make_schedule
-from ._state import FlowState, replicate, replicate_axes
+from ._state import FlowState
 
 __all__ = ["schedule_grad", "schedule_score_estimate"]
 
@@ -140,7 +140,7 @@ def schedule_grad(
         per-period loss), ``d E[loss] / d t`` in loss units per tonne ``(P, D)``
         and its standard error ``(P, D)``.
     """
-    from ._simulate import simulate_ensemble
+    from ._grad import ensemble_losses
 
     if params.draw_count != "bernoulli":
         raise ValueError(
@@ -149,37 +149,12 @@ def schedule_grad(
             "Bernoulli cell count: pass FlowParams(..., draw_count='bernoulli'))"
         )
     sched = make_schedule(drawpoints, schedule)
-    R = keys.shape[0]
-    bs = R if batch_size is None else int(batch_size)
-    if bs < 1:
-        raise ValueError(f"batch_size={batch_size!r}: expected an integer >= 1")
     losses, scores = [], []
-    for a in range(0, R, bs):
-        k = keys[a : a + bs]
-        st0 = None if states is None else replicate(states, slice(a, a + bs))
-        st, hist = simulate_ensemble(
-            block_model,
-            drawpoints,
-            sched,
-            params,
-            keys=k,
-            states=st0,
-            progress=False,
-            backend=backend,
-        )
-        if vmap_loss:
-            lo = jax.vmap(loss, in_axes=(replicate_axes(st), 0))(st, hist)
-        else:
-            lo = jnp.stack(
-                [
-                    jnp.asarray(
-                        loss(replicate(st, i), jax.tree.map(lambda x, i=i: x[i], hist))
-                    )
-                    for i in range(k.shape[0])
-                ]
-            )
-        lo = jnp.asarray(lo)
-        if lo.shape not in ((k.shape[0],), (k.shape[0], sched.shape[0])):
+    for _, _, hist, lo in ensemble_losses(
+        loss, params, keys, block_model, drawpoints, sched, states=states,
+        batch_size=batch_size, vmap_loss=vmap_loss, backend=backend,
+    ):  # fmt: skip
+        if lo.shape[1:] not in ((), (sched.shape[0],)):
             raise ValueError(
                 f"schedule_grad: loss returned shape {lo.shape[1:]} per replicate; "
                 f"expected () or one value per period ({sched.shape[0]},)"
