@@ -378,6 +378,12 @@ def _figure(out, results, plans, ctrls, labels):
             a.errorbar(i, m, yerr=err, color="k", capsize=4)
         a.set_xticks(range(len(ctrls)), list(ctrls))
         a.set_title(labels[k][0], fontsize=9)
+        if not any(np.isfinite(_bands(results[n][k])[0]) for n in ctrls):
+            # Table 1's relation predicts only inside its sectors' isolation range
+            a.set_yticks([])
+            a.text(0.5, 0.5, "no value: every strategy's isolation lies outside\n"
+                   "Table 1's range (19-57 % of tonnes isolated)", ha="center",
+                   va="center", transform=a.transAxes, fontsize=8)  # fmt: skip
     for i, name in enumerate(ctrls):
         g, pi = plans[name]
         hod = np.asarray(pi.hod_m)
