@@ -93,7 +93,6 @@ def _cmd_calibrate_flow(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # float64 for calibrations
-    from .io import write_csv
     from .runner import _calibrate_flow as cf
 
     start = time.perf_counter()
@@ -107,11 +106,9 @@ def _cmd_calibrate_flow(args) -> int:
         raise _Unavailable(
             "calibrate flow needs --markers CSV and --recoveries CSV, or --history CSV"
         )
-    with _output(args) as folder:
-        say = (
-            None if args.quiet else (lambda s: print(f"jaxcave: {s}", file=sys.stderr))
-        )
-        cal = cf.calibrate_flow_markers(
+
+    def fit(say):
+        return cf.calibrate_flow_markers(
             args.scenario,
             args.markers,
             args.recoveries,
@@ -123,18 +120,15 @@ def _cmd_calibrate_flow(args) -> int:
             seed=args.seed,
             progress=say,
         )
-        with folder.writing("flow_calibration.json") as p:
-            p.write_text(json.dumps(cal.summary(), indent=2) + "\n")
+
+    def table(cal):
         rows = cf.calibration_rows(cal)
-        with folder.writing("flow_calibration.csv") as p:
-            write_csv(
-                p,
-                {
-                    "part": [part for part, _ in rows],
-                    **{k: [r[k] for _, r in rows] for k in rows[0][1]},
-                },
-            )
-        out = folder.commit()
+        return {
+            "part": [part for part, _ in rows],
+            **{k: [r[k] for _, r in rows] for k in rows[0][1]},
+        }
+
+    cal, out = _write_flow_calibration(args, fit, table)
     print(cal.report())
     if not cal.identified:
         _warn_not_converged("the flow fit", "n is not identified (see the report)")
@@ -142,15 +136,29 @@ def _cmd_calibrate_flow(args) -> int:
     return 0
 
 
-def _calibrate_flow_history(args, start) -> int:
+def _write_flow_calibration(args, fit, table):
+    """Run ``fit(progress)`` and write its ``flow_calibration.json`` (summary) and
+    ``flow_calibration.csv`` (``table(cal)``, columns) into the output folder, which
+    appears only when complete; returns the calibration and the folder."""
     from .io import write_csv
-    from .runner import _calibrate_flow_history as ch
 
     with _output(args) as folder:
         say = (
             None if args.quiet else (lambda s: print(f"jaxcave: {s}", file=sys.stderr))
         )
-        cal = ch.calibrate_flow_history(
+        cal = fit(say)
+        with folder.writing("flow_calibration.json") as p:
+            p.write_text(json.dumps(cal.summary(), indent=2) + "\n")
+        with folder.writing("flow_calibration.csv") as p:
+            write_csv(p, table(cal))
+        return cal, folder.commit()
+
+
+def _calibrate_flow_history(args, start) -> int:
+    from .runner import _calibrate_flow_history as ch
+
+    def fit(say):
+        return ch.calibrate_flow_history(
             args.scenario,
             args.history,
             holdout_periods=args.holdout_periods,
@@ -163,11 +171,8 @@ def _calibrate_flow_history(args, start) -> int:
             seed=args.seed,
             progress=say,
         )
-        with folder.writing("flow_calibration.json") as p:
-            p.write_text(json.dumps(cal.summary(), indent=2) + "\n")
-        with folder.writing("flow_calibration.csv") as p:
-            write_csv(p, ch.history_rows(cal))
-        out = folder.commit()
+
+    cal, out = _write_flow_calibration(args, fit, ch.history_rows)
     print(cal.report())
     missed = [p for p in cal.fitted if not cal.fit.identified[p]]
     if not cal.fit.converged:
